@@ -1,0 +1,1 @@
+"""CLI subcommands provided by perception (one module each: add_arguments / run)."""

@@ -1,0 +1,67 @@
+"""`sp-motion` command line.
+
+Each subcommand lives in its own module that defines ``add_arguments(parser)`` and
+``run(args) -> int``; this file only wires them up and turns library errors into one line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# name -> (module, one-line help). Modules are imported lazily so `sp-motion plan` does not
+# pay for torch and `sp-motion train` does not pay for placo.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "plan": ("sp_motion.commands.plan", "plan a timed pick for a 3D grasp"),
+    "demo": ("sp_motion.commands.demo", "run the full RGB-D -> pick plan demo on the bundled scene"),
+    "execute": ("sp_motion.commands.execute", "stream a plan to a Franka arm (libfranka)"),
+    "detect": ("perception.commands.detect", "detect grasps in an RGB-D image"),
+    "scenes": ("perception.commands.scenes", "generate RGB-D scenes with ground truth"),
+    "train": ("perception.commands.train", "train a saliency segmentation model"),
+    "segment": ("perception.commands.segment", "run a segmentation model on an image"),
+    "sod-eval": ("perception.commands.sod_eval", "evaluate saliency maps (MAE, F, E, S)"),
+}
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="sp-motion", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module, help_) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_, description=help_)
+        if only is None or only == name:
+            mod = importlib.import_module(module)
+            mod.add_arguments(p)
+            p.set_defaults(_run=mod.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    from .errors import SpMotionError
+
+    argv = sys.argv[1:] if argv is None else list(argv)
+    only = argv[0] if argv and argv[0] in COMMANDS else None
+    try:
+        parser = build_parser(only)
+    except ModuleNotFoundError as exc:  # a subcommand whose module is not built yet
+        print(f"error: command {only!r} is not available ({exc})", file=sys.stderr)
+        return 2
+    args = parser.parse_args(argv)
+    if getattr(args, "_run", None) is None:
+        parser.print_help()
+        return 2
+    try:
+        return int(args._run(args) or 0)
+    except SpMotionError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    except FileNotFoundError as exc:
+        print(f"error: file not found: {exc.filename or exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""CLI subcommands of sp-motion (one module each: add_arguments / run)."""

@@ -1,0 +1,116 @@
+"""All exceptions of sp_motion and perception, in one module.
+
+Every error the library raises on bad input or an impossible request derives from
+:class:`SpMotionError`; the CLI prints ``error: <message>`` for these and exits non-zero.
+Add new errors here (append; keep the hierarchy shallow).
+"""
+
+from __future__ import annotations
+
+
+class SpMotionError(Exception):
+    """Base class of every error raised by sp_motion / perception."""
+
+
+class InputError(SpMotionError, ValueError):
+    """An argument or file is malformed (NaN, zero axis, wrong shape, unreadable file...)."""
+
+
+# --- robots -------------------------------------------------------------------------------
+class RobotModelError(SpMotionError):
+    """A robot description (YAML/URDF) cannot be loaded or is inconsistent."""
+
+
+class UnknownRobotError(RobotModelError, KeyError):
+    """No robot of that name is bundled and no such YAML file exists."""
+
+    def __str__(self) -> str:  # KeyError would print the repr with quotes
+        return str(self.args[0]) if self.args else ""
+
+
+# --- planning -----------------------------------------------------------------------------
+class PlanningError(SpMotionError):
+    """Base class of failures to produce a pick plan."""
+
+
+class StartStateError(PlanningError):
+    """The start configuration is invalid (wrong size, outside joint limits, in collision)."""
+
+
+class UnreachableError(PlanningError):
+    """IK did not converge to the requested tolerance; ``residual`` holds (pos m, rot rad)."""
+
+    def __init__(self, message: str, residual: tuple[float, float] | None = None):
+        super().__init__(message)
+        self.residual = residual
+
+
+class NoFeasibleCandidateError(UnreachableError):
+    """No grasp candidate gave a feasible plan; ``reasons`` maps candidate name -> reason."""
+
+    def __init__(self, message: str, reasons: dict[str, str] | None = None,
+                 residual: tuple[float, float] | None = None):
+        super().__init__(message, residual)
+        self.reasons = dict(reasons or {})
+
+
+class CartesianPathError(PlanningError):
+    """A straight TCP line could not be followed (deviation, joint jump, branch flip)."""
+
+
+class CollisionError(PlanningError):
+    """A configuration of the plan collides (self or environment) within the margin."""
+
+
+class TimingError(PlanningError):
+    """Time parametrization failed (toppra infeasible, degenerate path)."""
+
+
+class ValidationError(PlanningError):
+    """A timed trajectory violates a limit or is inconsistent; never returned to the user."""
+
+
+# --- perception ---------------------------------------------------------------------------
+class PerceptionError(SpMotionError):
+    """Base class of perception failures."""
+
+
+class CameraError(PerceptionError, InputError):
+    """Camera model invalid (non-positive focal length, bad extrinsic, size mismatch)."""
+
+
+class ImageError(PerceptionError, InputError):
+    """An image cannot be read or its size/type does not match the others."""
+
+
+class CheckpointError(PerceptionError):
+    """A model checkpoint is missing, corrupted, or for another model."""
+
+
+class SceneError(PerceptionError):
+    """Scene generation failed."""
+
+
+# --- drivers ------------------------------------------------------------------------------
+class DriverError(SpMotionError):
+    """Base class of arm driver failures."""
+
+
+class RobotConnectionError(DriverError):
+    """The robot cannot be reached or stopped answering."""
+
+
+class CommunicationTimeoutError(RobotConnectionError):
+    """No state from the robot within the allowed time."""
+
+
+class ExecutionRefusedError(DriverError):
+    """A plan was refused before any motion (start mismatch, limit violation, wrong robot)."""
+
+
+class TrackingError(DriverError):
+    """Execution aborted: tracking error above the threshold."""
+
+
+class RobotFaultError(DriverError):
+    """The robot controller reported an error (libfranka ControlException etc.)."""
