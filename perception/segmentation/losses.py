@@ -1,0 +1,101 @@
+"""Hybrid saliency loss of BASNet / SPECNet (seed 000 §3.6): BCE + SSIM + IoU, deep supervision.
+
+For one logit map ``z`` (B×1×H×W) and a target ``g`` in [0, 1] with ``p = sigmoid(z)``::
+
+    l_bce  = mean BCE-with-logits(z, g)
+    l_ssim = 1 - mean SSIM(p, g)          (11×11 Gaussian window, sigma = 1.5,
+                                            C1 = 0.01², C2 = 0.03², zero padding as in BASNet)
+    l_iou  = mean_b [1 - (sum p g + eps) / (sum p + sum g - sum p g + eps)]
+    L      = sum over side outputs of (w_bce l_bce + w_ssim l_ssim + w_iou l_iou)
+
+Differences from the reference code, on purpose: BCE on logits (``BCELoss`` on sigmoid
+outputs is refused under autocast and is less stable), and ``eps`` in the IoU term (the
+reference divides by zero on empty masks with empty predictions). The loss is computed in
+float32 even under mixed precision.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+def gaussian_window(size: int = 11, sigma: float = 1.5) -> torch.Tensor:
+    """Normalised 2-D Gaussian window, shape (1, 1, size, size)."""
+    x = torch.arange(size, dtype=torch.float32) - (size - 1) / 2
+    g = torch.exp(-(x**2) / (2 * sigma**2))
+    g = g / g.sum()
+    return (g[:, None] * g[None, :])[None, None]
+
+
+def ssim(p: torch.Tensor, g: torch.Tensor, window: torch.Tensor, c1: float = 0.01**2, c2: float = 0.03**2) -> torch.Tensor:
+    """Mean SSIM of two single-channel batches (B×1×H×W) with a given window."""
+    pad = window.shape[-1] // 2
+    mu_p = F.conv2d(p, window, padding=pad)
+    mu_g = F.conv2d(g, window, padding=pad)
+    mu_pp, mu_gg, mu_pg = mu_p * mu_p, mu_g * mu_g, mu_p * mu_g
+    s_pp = F.conv2d(p * p, window, padding=pad) - mu_pp
+    s_gg = F.conv2d(g * g, window, padding=pad) - mu_gg
+    s_pg = F.conv2d(p * g, window, padding=pad) - mu_pg
+    num = (2 * mu_pg + c1) * (2 * s_pg + c2)
+    den = (mu_pp + mu_gg + c1) * (s_pp + s_gg + c2)
+    return (num / den).mean()
+
+
+def iou_loss(p: torch.Tensor, g: torch.Tensor, eps: float = 1.0) -> torch.Tensor:
+    """Soft IoU loss averaged over the batch; ``eps`` (in pixels) keeps empty masks finite."""
+    inter = (p * g).flatten(1).sum(1)
+    union = p.flatten(1).sum(1) + g.flatten(1).sum(1) - inter
+    return (1 - (inter + eps) / (union + eps)).mean()
+
+
+@dataclass
+class LossParts:
+    """The total loss and its three terms summed over outputs (detached, for logging)."""
+
+    total: torch.Tensor
+    bce: float
+    ssim: float
+    iou: float
+
+
+class HybridLoss(nn.Module):
+    """BCE + (1 - SSIM) + IoU, summed over all side outputs (deep supervision)."""
+
+    def __init__(self, window_size: int = 11, sigma: float = 1.5, iou_eps: float = 1.0,
+                 weights: tuple[float, float, float] = (1.0, 1.0, 1.0)):
+        super().__init__()
+        self.register_buffer("window", gaussian_window(window_size, sigma), persistent=False)
+        self.iou_eps = iou_eps
+        self.weights = weights
+
+    def single(self, logits: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The three terms for one logit map."""
+        logits = logits.float()
+        if logits.shape[-2:] != target.shape[-2:]:
+            target = F.interpolate(target, size=logits.shape[-2:], mode="bilinear", align_corners=False)
+        p = torch.sigmoid(logits)
+        bce = F.binary_cross_entropy_with_logits(logits, target)
+        l_ssim = 1 - ssim(p, target, self.window.to(p.device))
+        l_iou = iou_loss(p, target, self.iou_eps)
+        return bce, l_ssim, l_iou
+
+    def forward(self, outputs, target: torch.Tensor) -> LossParts:
+        """``outputs``: one logit map or a list of them (index 0 = final); target B×1×H×W."""
+        if isinstance(outputs, torch.Tensor):
+            outputs = [outputs]
+        target = target.float()
+        if target.ndim == 3:
+            target = target[:, None]
+        wb, ws, wi = self.weights
+        total = 0.0
+        sums = [0.0, 0.0, 0.0]
+        for out in outputs:
+            bce, l_ssim, l_iou = self.single(out, target)
+            total = total + wb * bce + ws * l_ssim + wi * l_iou
+            for k, v in enumerate((bce, l_ssim, l_iou)):
+                sums[k] += float(v.detach())
+        return LossParts(total=total, bce=sums[0], ssim=sums[1], iou=sums[2])
