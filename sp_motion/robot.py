@@ -1,0 +1,442 @@
+"""Robot descriptions: YAML in ``robots/`` -> pinocchio model with a TCP frame, limits, gripper.
+
+A robot YAML names its URDF, the arm joints, the TCP (fingertip centre; tool z = approach,
+tool y = finger closing), the home posture, datasheet joint limits and the gripper. The loader
+writes an *augmented* URDF to a cache folder -- absolute mesh paths, datasheet position and
+velocity limits, fingers fixed at full opening, and a fixed ``tcp`` link -- so that pinocchio,
+placo and the visualiser all see one and the same 6/7-DoF arm.
+
+URDF locations in the YAML may be
+``python://<package>/<path>`` (a file inside an installed Python package, e.g. franky_sim),
+``example-robot-data://<path>`` (inside example-robot-data's data folder), an absolute path,
+or a path relative to the YAML file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import math
+import os
+import sys
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+import yaml
+
+from .errors import InputError, RobotModelError, UnknownRobotError
+from .limits import JointLimits
+
+ROBOTS_DIR = Path(__file__).resolve().parents[1] / "robots"
+
+
+def robots_dir() -> Path:
+    """Folder of the bundled robot YAMLs (``robots/`` at the repository root)."""
+    return Path(os.environ.get("SP_MOTION_ROBOTS", ROBOTS_DIR))
+
+
+def available_robots() -> list[str]:
+    """Names of the bundled robots (``robots/*.yaml``)."""
+    return sorted(p.stem for p in robots_dir().glob("*.yaml"))
+
+
+def example_robot_data_share() -> Path:
+    """``.../cmeel.prefix/share`` holding ``example-robot-data/robots`` (the package:// root)."""
+    candidates = [Path(p) / "cmeel.prefix" / "share" for p in sys.path if p]
+    candidates.append(Path(sys.prefix) / "lib" / f"python{sys.version_info.major}.{sys.version_info.minor}"
+                      / "site-packages" / "cmeel.prefix" / "share")
+    for c in candidates:
+        if (c / "example-robot-data" / "robots").is_dir():
+            return c
+    raise RobotModelError("example-robot-data is not installed (no cmeel.prefix/share/example-robot-data "
+                          "on sys.path); pip install example-robot-data==6.0.0")
+
+
+def cache_dir() -> Path:
+    """Where augmented URDFs are written (``$SP_MOTION_CACHE`` or ``~/.cache/sp_motion``)."""
+    d = Path(os.environ.get("SP_MOTION_CACHE", Path.home() / ".cache" / "sp_motion")) / "robots"
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+def _ensure_ros_package_path(share: Path) -> None:
+    # placo resolves package:// through ROS_PACKAGE_PATH; the augmented URDF uses absolute
+    # paths, but keep the variable right for anyone loading the original URDFs.
+    paths = [p for p in os.environ.get("ROS_PACKAGE_PATH", "").split(os.pathsep) if p]
+    if str(share) not in paths:
+        os.environ["ROS_PACKAGE_PATH"] = os.pathsep.join([str(share), *paths])
+
+
+def resolve_resource(ref: str, base_dir: Path) -> Path:
+    """Resolve a YAML file reference (see module docstring) to an existing absolute path."""
+    if not isinstance(ref, str) or not ref:
+        raise RobotModelError(f"file reference must be a non-empty string, got {ref!r}")
+    if ref.startswith("python://"):
+        pkg, _, rest = ref[len("python://"):].partition("/")
+        spec = importlib.util.find_spec(pkg)
+        if spec is None or not spec.submodule_search_locations:
+            raise RobotModelError(f"{ref}: Python package {pkg!r} is not installed")
+        path = Path(list(spec.submodule_search_locations)[0]) / rest
+    elif ref.startswith("example-robot-data://"):
+        path = example_robot_data_share() / "example-robot-data" / ref[len("example-robot-data://"):]
+    else:
+        path = Path(ref).expanduser()
+        if not path.is_absolute():
+            path = base_dir / path
+    if not path.is_file():
+        raise RobotModelError(f"{ref}: file not found ({path})")
+    return path.resolve()
+
+
+def _rpy_matrix(rpy) -> np.ndarray:
+    return pin.rpy.rpyToMatrix(*[float(a) for a in rpy])
+
+
+def _floats(s: str | None, n: int, default: float = 0.0) -> np.ndarray:
+    return np.array([float(v) for v in s.split()]) if s else np.full(n, default)
+
+
+@dataclass(frozen=True)
+class GripperSpec:
+    """Parallel gripper: max opening (m, between fingertips), force (N), closing speed (m/s)."""
+
+    max_opening: float
+    force: float
+    max_force: float
+    speed: float
+    finger_joints: tuple[str, ...] = ()
+    finger_links: tuple[str, ...] = ()
+
+    def close_duration(self, from_width: float, to_width: float = 0.0) -> float:
+        """Seconds to close from ``from_width`` to ``to_width`` at the nominal speed."""
+        return max(0.0, float(from_width) - float(to_width)) / self.speed
+
+
+@dataclass(frozen=True)
+class TcpSpec:
+    """The TCP frame: ``name``, its ``parent`` link and the fixed offset ``parent_T_tcp``."""
+
+    name: str
+    parent: str
+    placement: pin.SE3
+
+
+class Robot:
+    """A fixed-base arm loaded from a robot YAML.
+
+    Frames: the URDF root is the world (robot base). ``fk(q)`` gives ``world_T_tcp``.
+    Attributes: ``name``, ``model`` (pinocchio.Model with the TCP frame), ``collision_model``,
+    ``visual_model`` (pinocchio.GeometryModel), ``tcp_frame`` / ``tcp_frame_id``,
+    ``joint_names``, ``q_home``, ``limits`` (:class:`JointLimits`, datasheet values),
+    ``gripper`` (:class:`GripperSpec`), ``urdf_path`` (augmented URDF), ``source_urdf``,
+    ``package_dirs``, ``srdf_pairs`` (link pairs excluded from self-collision).
+    """
+
+    def __init__(self, spec: dict[str, Any], yaml_path: Path):
+        self.yaml_path = yaml_path
+        self.spec = spec
+        base_dir = yaml_path.parent
+        self.name: str = _req(spec, "name", str, yaml_path)
+        self.description: str = str(spec.get("description", self.name))
+        self.joint_names: list[str] = [str(j) for j in _req(spec, "joints", list, yaml_path)]
+        nq = len(self.joint_names)
+        if nq == 0:
+            raise RobotModelError(f"{yaml_path}: 'joints' is empty")
+        self.limits = _limits(spec, nq, yaml_path)
+        self.q_home = _vector(spec, "q_home", nq, yaml_path)
+        if not np.all(self.limits.within(self.q_home)):
+            bad = [self.joint_names[i] for i in np.flatnonzero(~self.limits.within(self.q_home))]
+            raise RobotModelError(f"{yaml_path}: q_home is outside the joint limits at {bad}")
+        self.gripper = _gripper(spec, yaml_path)
+        self.tcp = _tcp(spec, yaml_path)
+        self.tcp_frame: str = self.tcp.name
+        self.flange_frame: str = str(spec.get("flange_frame", self.tcp.parent))
+
+        share = example_robot_data_share()
+        _ensure_ros_package_path(share)
+        self.package_dirs: list[str] = [str(share)]
+        self.source_urdf = resolve_resource(_req(spec, "urdf", str, yaml_path), base_dir)
+        coll_ref = spec.get("collision_urdf")
+        self.source_collision_urdf = (resolve_resource(coll_ref, base_dir) if coll_ref
+                                      else self.source_urdf)
+        self.urdf_path = self._augment(self.source_urdf, "")
+        self.collision_urdf_path = (self.urdf_path if self.source_collision_urdf == self.source_urdf
+                                    else self._augment(self.source_collision_urdf, "-collision"))
+
+        try:
+            self.model: pin.Model = pin.buildModelFromUrdf(str(self.urdf_path))
+            self.visual_model = pin.buildGeomFromUrdf(self.model, str(self.urdf_path),
+                                                      pin.GeometryType.VISUAL, None, self.package_dirs)
+            self.collision_model = pin.buildGeomFromUrdf(
+                self.model, str(self.collision_urdf_path), pin.GeometryType.COLLISION, None,
+                self.package_dirs)
+        except (RuntimeError, ValueError) as exc:
+            raise RobotModelError(f"{yaml_path}: pinocchio cannot load {self.urdf_path}: {exc}") from exc
+        names = list(self.model.names)[1:]
+        if names != self.joint_names:
+            raise RobotModelError(f"{yaml_path}: URDF joints {names} differ from 'joints' {self.joint_names}")
+        if self.model.nq != nq or self.model.nv != nq:
+            raise RobotModelError(f"{yaml_path}: only 1-DoF revolute/prismatic arm joints are supported")
+        if not self.model.existFrame(self.tcp_frame):
+            raise RobotModelError(f"{yaml_path}: TCP frame {self.tcp_frame!r} missing after augmentation")
+        self.tcp_frame_id: int = self.model.getFrameId(self.tcp_frame)
+        self.srdf_pairs = self._srdf_pairs(spec, base_dir)
+        self._data = self.model.createData()
+
+    # --- URDF augmentation -------------------------------------------------------------------
+    def _augment(self, source: Path, suffix: str) -> Path:
+        """Write the augmented URDF (see module docstring) to the cache; return its path."""
+        try:
+            tree = ET.parse(source)
+        except ET.ParseError as exc:
+            raise RobotModelError(f"{source}: not a valid URDF ({exc})") from exc
+        root = tree.getroot()
+        share = Path(self.package_dirs[0])
+        for mesh in root.iter("mesh"):
+            fn = mesh.get("filename", "")
+            if fn.startswith("package://"):
+                path = share / fn[len("package://"):]
+            elif fn.startswith("file://"):
+                path = Path(fn[len("file://"):])
+            else:
+                path = Path(fn) if os.path.isabs(fn) else source.parent / fn
+            if not path.is_file():
+                raise RobotModelError(f"{source}: mesh {fn!r} not found at {path}")
+            mesh.set("filename", str(path.resolve()))
+
+        joints = {j.get("name"): j for j in root.findall("joint")}
+        finger_open = self.gripper.max_opening / 2.0
+        for name in self.gripper.finger_joints:
+            j = joints.get(name)
+            if j is None:
+                raise RobotModelError(f"{self.yaml_path}: finger joint {name!r} not in {source.name}")
+            # Fix the finger at full opening: prismatic offset along its axis, in the joint frame.
+            origin = j.find("origin")
+            if origin is None:
+                origin = ET.SubElement(j, "origin")
+            xyz = _floats(origin.get("xyz"), 3)
+            rpy = _floats(origin.get("rpy"), 3)
+            axis_el = j.find("axis")
+            axis = _floats(axis_el.get("xyz") if axis_el is not None else None, 3, 0.0)
+            if axis_el is None:
+                axis = np.array([1.0, 0.0, 0.0])
+            lim = j.find("limit")
+            upper = float(lim.get("upper", finger_open)) if lim is not None else finger_open
+            xyz = xyz + _rpy_matrix(rpy) @ (axis * min(finger_open, upper))
+            origin.set("xyz", " ".join(f"{v:.9g}" for v in xyz))
+            j.set("type", "fixed")
+            for tag in ("axis", "limit", "mimic", "dynamics", "safety_controller"):
+                for el in j.findall(tag):
+                    j.remove(el)
+
+        for i, name in enumerate(self.joint_names):
+            j = joints.get(name)
+            if j is None:
+                raise RobotModelError(f"{self.yaml_path}: joint {name!r} not in {source.name}")
+            if j.get("type") == "continuous":
+                j.set("type", "revolute")
+            lim = j.find("limit")
+            if lim is None:
+                lim = ET.SubElement(j, "limit", effort="0")
+            # Datasheet ranges; the URDF's (often wider) ranges would let IK leave them.
+            lim.set("lower", f"{self.limits.q_min[i]:.9g}")
+            lim.set("upper", f"{self.limits.q_max[i]:.9g}")
+            lim.set("velocity", f"{self.limits.qd_max[i]:.9g}")
+        movable = [n for n, j in joints.items() if j.get("type") not in ("fixed", "floating", "planar")
+                   and n not in self.joint_names]
+        if movable:
+            raise RobotModelError(f"{self.yaml_path}: URDF joints {movable} are neither arm joints "
+                                  "nor gripper.finger_joints")
+        links = {l.get("name") for l in root.findall("link")}
+        if self.tcp.parent not in links:
+            raise RobotModelError(f"{self.yaml_path}: tcp.parent {self.tcp.parent!r} is not a link")
+        if self.tcp.name in links:
+            raise RobotModelError(f"{self.yaml_path}: tcp.name {self.tcp.name!r} already is a link")
+        ET.SubElement(root, "link", name=self.tcp.name)
+        tj = ET.SubElement(root, "joint", name=f"{self.tcp.name}_joint", type="fixed")
+        ET.SubElement(tj, "parent", link=self.tcp.parent)
+        ET.SubElement(tj, "child", link=self.tcp.name)
+        rpy = pin.rpy.matrixToRpy(self.tcp.placement.rotation)
+        ET.SubElement(tj, "origin", xyz=" ".join(f"{v:.12g}" for v in self.tcp.placement.translation),
+                      rpy=" ".join(f"{v:.12g}" for v in rpy))
+
+        text = ET.tostring(root, encoding="unicode")
+        digest = hashlib.sha1(text.encode()).hexdigest()[:12]
+        out = cache_dir() / f"{self.name}{suffix}-{digest}.urdf"
+        if not out.exists():
+            tmp = out.with_suffix(f".tmp{os.getpid()}")
+            tmp.write_text('<?xml version="1.0"?>\n' + text)
+            tmp.replace(out)  # atomic: parallel test processes may write the same file
+        return out
+
+    def _srdf_pairs(self, spec: dict[str, Any], base_dir: Path) -> list[tuple[str, str]]:
+        """Link pairs never checked for self-collision (SRDF disable_collisions + YAML extras)."""
+        pairs: list[tuple[str, str]] = []
+        if spec.get("srdf"):
+            srdf = resolve_resource(spec["srdf"], base_dir)
+            rename = dict(spec.get("srdf_rename") or {})
+            for el in ET.parse(srdf).getroot().iter("disable_collisions"):
+                a, b = el.get("link1", ""), el.get("link2", "")
+                for old, new in rename.items():
+                    a, b = a.replace(old, new), b.replace(old, new)
+                pairs.append((a, b))
+        for pair in spec.get("collision_ignore", []) or []:
+            if not (isinstance(pair, (list, tuple)) and len(pair) == 2):
+                raise RobotModelError(f"{self.yaml_path}: collision_ignore entries must be [link, link]")
+            pairs.append((str(pair[0]), str(pair[1])))
+        return pairs
+
+    # --- kinematics ----------------------------------------------------------------------------
+    @property
+    def nq(self) -> int:
+        return self.model.nq
+
+    def data(self) -> pin.Data:
+        """A fresh pinocchio.Data for this model (one per thread / caller)."""
+        return self.model.createData()
+
+    def check_q(self, q, what: str = "q") -> np.ndarray:
+        """``q`` as a finite float array of shape (nq,); raises InputError otherwise."""
+        try:
+            a = np.asarray(q, dtype=float).reshape(self.nq)
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"{what} must have {self.nq} joint values for {self.name}, got {q!r}") from exc
+        if not np.all(np.isfinite(a)):
+            raise InputError(f"{what} must be finite, got {a.tolist()}")
+        return a
+
+    def fk(self, q, frame: str | None = None) -> pin.SE3:
+        """``world_T_frame`` at joint positions ``q`` (default frame: the TCP)."""
+        q = self.check_q(q)
+        fid = self.tcp_frame_id if frame is None else self.model.getFrameId(frame)
+        pin.framesForwardKinematics(self.model, self._data, q)
+        return pin.SE3(self._data.oMf[fid])
+
+    def jacobian(self, q) -> np.ndarray:
+        """6×nq TCP Jacobian in LOCAL_WORLD_ALIGNED (linear first), at ``q``."""
+        q = self.check_q(q)
+        return pin.computeFrameJacobian(self.model, self._data, q, self.tcp_frame_id,
+                                        pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+
+    # --- placo ---------------------------------------------------------------------------------
+    def placo_robot(self):
+        """A new ``placo.RobotWrapper`` on the augmented URDF (collisions not loaded)."""
+        import placo
+
+        return placo.RobotWrapper(str(self.urdf_path), placo.Flags.ignore_collisions)
+
+    @cached_property
+    def placo(self):
+        """A cached ``placo.RobotWrapper`` shared by this robot's IK solvers (not thread-safe)."""
+        return self.placo_robot()
+
+    def __repr__(self) -> str:
+        return f"Robot({self.name!r}, nq={self.nq}, tcp={self.tcp_frame!r}, urdf={self.source_urdf.name!r})"
+
+
+# --- YAML validation helpers -------------------------------------------------------------------
+def _req(spec: dict, key: str, typ: type, path: Path):
+    if key not in spec:
+        raise RobotModelError(f"{path}: missing required key {key!r}")
+    v = spec[key]
+    if not isinstance(v, typ):
+        raise RobotModelError(f"{path}: {key!r} must be a {typ.__name__}, got {type(v).__name__}")
+    return v
+
+
+def _vector(spec: dict, key: str, n: int, path: Path, src: dict | None = None) -> np.ndarray:
+    src = spec if src is None else src
+    if key not in src:
+        raise RobotModelError(f"{path}: missing required key {key!r}")
+    try:
+        v = np.asarray(src[key], dtype=float).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise RobotModelError(f"{path}: {key!r} must be a list of numbers") from exc
+    if v.size != n:
+        raise RobotModelError(f"{path}: {key!r} has {v.size} values, the robot has {n} joints")
+    if not np.all(np.isfinite(v)):
+        raise RobotModelError(f"{path}: {key!r} must be finite")
+    return v
+
+
+def _limits(spec: dict, n: int, path: Path) -> JointLimits:
+    lim = _req(spec, "limits", dict, path)
+    vals = {k: _vector(spec, k, n, path, lim) for k in ("q_min", "q_max", "qd_max", "qdd_max", "qddd_max")}
+    try:
+        return JointLimits(**vals)
+    except Exception as exc:  # InputError from JointLimits: re-raise as a model error
+        raise RobotModelError(f"{path}: limits: {exc}") from exc
+
+
+def _positive(d: dict, key: str, path: Path, default: float | None = None) -> float:
+    if key not in d and default is not None:
+        return default
+    try:
+        v = float(d[key])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise RobotModelError(f"{path}: gripper.{key} must be a positive number") from exc
+    if not (math.isfinite(v) and v > 0):
+        raise RobotModelError(f"{path}: gripper.{key} must be a positive number, got {v}")
+    return v
+
+
+def _gripper(spec: dict, path: Path) -> GripperSpec:
+    g = _req(spec, "gripper", dict, path)
+    force = _positive(g, "force", path)
+    return GripperSpec(
+        max_opening=_positive(g, "max_opening", path),
+        force=force,
+        max_force=_positive(g, "max_force", path, force),
+        speed=_positive(g, "speed", path, 0.05),
+        finger_joints=tuple(str(j) for j in g.get("finger_joints", []) or []),
+        finger_links=tuple(str(j) for j in g.get("finger_links", []) or []),
+    )
+
+
+def _tcp(spec: dict, path: Path) -> TcpSpec:
+    t = _req(spec, "tcp", dict, path)
+    name = str(t.get("name", "tcp"))
+    if "parent" not in t:
+        raise RobotModelError(f"{path}: tcp.parent (the flange link) is required")
+    xyz = _vector(t, "xyz", 3, path)
+    rpy = _vector(t, "rpy", 3, path) if "rpy" in t else np.zeros(3)
+    return TcpSpec(name=name, parent=str(t["parent"]), placement=pin.SE3(_rpy_matrix(rpy), xyz))
+
+
+_CACHE: dict[Path, Robot] = {}
+
+
+def load_robot(name_or_yaml_path: str | os.PathLike | Robot) -> Robot:
+    """Load a bundled robot by name (``fr3``, ``panda``, ``ur5``) or from a YAML path.
+
+    Loaded robots are cached per YAML path (the model is read-only by convention).
+    Raises UnknownRobotError for an unknown name / missing file, RobotModelError for a bad YAML.
+    """
+    if isinstance(name_or_yaml_path, Robot):
+        return name_or_yaml_path
+    ref = str(name_or_yaml_path)
+    path = Path(ref).expanduser()
+    if path.suffix.lower() not in (".yaml", ".yml") and os.sep not in ref:
+        path = robots_dir() / f"{ref}.yaml"
+        if not path.is_file():
+            raise UnknownRobotError(f"unknown robot {ref!r}; available: {', '.join(available_robots())} "
+                                    "(or pass a robot YAML path)")
+    elif not path.is_file():
+        raise UnknownRobotError(f"robot YAML not found: {ref}")
+    path = path.resolve()
+    if path in _CACHE:
+        return _CACHE[path]
+    try:
+        spec = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise RobotModelError(f"{path}: invalid YAML ({exc})") from exc
+    if not isinstance(spec, dict):
+        raise RobotModelError(f"{path}: a robot YAML must be a mapping")
+    robot = Robot(spec, path)
+    _CACHE[path] = robot
+    return robot
