@@ -1,0 +1,89 @@
+"""Small building blocks shared by the segmentation models (conv-BN-ReLU, ResNet BasicBlock).
+
+Written by hand because torchvision cannot be installed beside the CPU torch build used here;
+the BasicBlock keeps torchvision's parameter names (conv1, bn1, conv2, bn2, downsample.0/1) so a
+local ResNet-34 state_dict can be loaded into the encoder (see ``checkpoint.load_backbone``).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+def scale_channels(channels: int, width: float, minimum: int = 8, divisor: int = 8) -> int:
+    """Channels ``channels * width`` rounded to a multiple of ``divisor`` and at least ``minimum``.
+
+    Width 1.0 returns ``channels`` unchanged for the multiples of 8 all the papers use.
+    """
+    if width == 1.0:
+        return int(channels)
+    scaled = int(channels * width + divisor / 2) // divisor * divisor
+    return max(minimum, scaled)
+
+
+class ConvBNReLU(nn.Sequential):
+    """k×k convolution (same padding, optional dilation/stride) + BatchNorm + ReLU."""
+
+    def __init__(self, in_ch: int, out_ch: int, kernel_size: int = 3, stride: int = 1,
+                 dilation: int = 1, bias: bool = True):
+        padding = dilation * (kernel_size - 1) // 2
+        super().__init__(
+            nn.Conv2d(in_ch, out_ch, kernel_size, stride=stride, padding=padding,
+                      dilation=dilation, bias=bias),
+            nn.BatchNorm2d(out_ch),
+            nn.ReLU(inplace=True),
+        )
+
+
+class BasicBlock(nn.Module):
+    """ResNet basic residual block: two 3×3 conv+BN, identity or 1×1 projection shortcut.
+
+    A stride-2 block halves H and W rounding up (ceil(H/2)), like ceil-mode max pooling, so odd
+    sizes stay aligned with the decoder.
+    """
+
+    expansion = 1
+
+    def __init__(self, in_ch: int, out_ch: int, stride: int = 1):
+        super().__init__()
+        self.conv1 = nn.Conv2d(in_ch, out_ch, 3, stride=stride, padding=1, bias=False)
+        self.bn1 = nn.BatchNorm2d(out_ch)
+        self.relu = nn.ReLU(inplace=True)
+        self.conv2 = nn.Conv2d(out_ch, out_ch, 3, padding=1, bias=False)
+        self.bn2 = nn.BatchNorm2d(out_ch)
+        self.downsample = None
+        if stride != 1 or in_ch != out_ch:
+            self.downsample = nn.Sequential(
+                nn.Conv2d(in_ch, out_ch, 1, stride=stride, bias=False), nn.BatchNorm2d(out_ch))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        identity = x if self.downsample is None else self.downsample(x)
+        out = self.relu(self.bn1(self.conv1(x)))
+        out = self.bn2(self.conv2(out))
+        return self.relu(out + identity)
+
+
+def res_layer(in_ch: int, out_ch: int, blocks: int, stride: int = 1) -> nn.Sequential:
+    """``blocks`` BasicBlocks; the first one changes channels / stride (ResNet ``_make_layer``)."""
+    layers = [BasicBlock(in_ch, out_ch, stride)]
+    layers += [BasicBlock(out_ch, out_ch) for _ in range(blocks - 1)]
+    return nn.Sequential(*layers)
+
+
+def upsample_to(x: torch.Tensor, ref: torch.Tensor | tuple[int, int]) -> torch.Tensor:
+    """Bilinear resize of ``x`` to the spatial size of ``ref`` (a tensor or an (H, W) tuple).
+
+    Always by size, never by a fixed factor: the reference BASNet's ``scale_factor`` upsampling
+    breaks on inputs not divisible by 32.
+    """
+    size = tuple(ref.shape[-2:]) if isinstance(ref, torch.Tensor) else tuple(ref)
+    if tuple(x.shape[-2:]) == size:
+        return x
+    return F.interpolate(x, size=size, mode="bilinear", align_corners=False)
+
+
+def count_parameters(model: nn.Module, trainable_only: bool = False) -> int:
+    """Number of parameters (all, or only those with ``requires_grad``)."""
+    return sum(p.numel() for p in model.parameters() if p.requires_grad or not trainable_only)
