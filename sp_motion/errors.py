@@ -114,3 +114,8 @@ class TrackingError(DriverError):
 
 class RobotFaultError(DriverError):
     """The robot controller reported an error (libfranka ControlException etc.)."""
+
+
+# --- visualization ------------------------------------------------------------------------
+class VisualizationError(SpMotionError):
+    """The meshcat server cannot be started/reached, or a scene cannot be drawn or exported."""
