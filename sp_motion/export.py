@@ -1,0 +1,258 @@
+"""Plan files: the ``sp_motion.plan/1`` JSON schema, CSV samples, and reading plans back.
+
+JSON layout (SI units, joint order of ``joint_names``, poses 4×4 row-major in the base frame)::
+
+    {"schema": "sp_motion.plan/1", "robot": str, "joint_names": [..], "dt": float,
+     "points": {"t": [..], "q": [[..]], "qd": [[..]], "qdd": [[..]]},
+     "segments": [{"name", "t_start", "t_end"}], "gripper": [{"t", "action", "width"}],
+     "limits": {"q_min", "q_max", "qd_max", "qdd_max", "qddd_max"}, "tcp_frame": str,
+     "poses": {"pregrasp": 4x4, "grasp": 4x4, "lift": 4x4, ...}, "timing_ms": {..}}
+
+Samples are at ``t_k = k·dt`` up to the first sample at/after the end (the final state, at rest).
+Floats are written with Python's shortest round-trip repr, so reading gives the same bits.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+from .limits import JointLimits
+from .trajectory import GripperEvent, Segment
+
+SCHEMA = "sp_motion.plan/1"
+REQUIRED_POSES = ("pregrasp", "grasp", "lift")
+_LIMIT_KEYS = ("q_min", "q_max", "qd_max", "qdd_max")
+
+
+def _pose_matrix(pose) -> list[list[float]]:
+    m = np.asarray(getattr(pose, "homogeneous", pose), dtype=float)
+    if m.shape != (4, 4):
+        raise InputError(f"pose must be a pinocchio.SE3 or a 4x4 matrix, got shape {m.shape}")
+    return m.tolist()
+
+
+def plan_to_dict(plan, dt: float = 1e-3) -> dict:
+    """The ``sp_motion.plan/1`` dict of a pick plan, trajectory sampled every ``dt`` s."""
+    robot = plan.robot
+    t, q, qd, qdd = plan.trajectory.sample_uniform(dt)
+    return {
+        "schema": SCHEMA,
+        "robot": str(robot.name),
+        "joint_names": [str(n) for n in robot.joint_names],
+        "dt": float(dt),
+        "points": {"t": t.tolist(), "q": q.tolist(), "qd": qd.tolist(), "qdd": qdd.tolist()},
+        "segments": [s.to_dict() for s in plan.trajectory.segments],
+        "gripper": [_gripper_dict(g) for g in plan.gripper],
+        "limits": robot.limits.to_dict(),
+        "tcp_frame": str(robot.tcp_frame),
+        "poses": {str(k): _pose_matrix(v) for k, v in plan.poses.items()},
+        "timing_ms": {str(k): float(v) for k, v in dict(plan.timing_ms).items()},
+    }
+
+
+def _gripper_dict(g) -> dict:
+    if isinstance(g, dict):
+        g = GripperEvent(g["t"], g["action"], g["width"])
+    return {"t": float(g.t), "action": str(g.action), "width": float(g.width)}
+
+
+def write_plan_json(plan, path, dt: float = 1e-3) -> Path:
+    """Write the plan as ``sp_motion.plan/1`` JSON; returns the path."""
+    path = Path(path)
+    data = plan_to_dict(plan, dt)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w") as f:
+        json.dump(data, f, allow_nan=False, separators=(",", ":"))
+    return path
+
+
+def write_plan_csv(plan, path, dt: float = 1e-3) -> Path:
+    """Write samples as CSV: ``t,q_<joint>...,qd_<joint>...,qdd_<joint>...`` (SI units)."""
+    path = Path(path)
+    names = [str(n) for n in plan.robot.joint_names]
+    t, q, qd, qdd = plan.trajectory.sample_uniform(dt)
+    header = ",".join(["t"] + [f"{p}_{n}" for p in ("q", "qd", "qdd") for n in names])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savetxt(path, np.column_stack([t, q, qd, qdd]), delimiter=",", header=header,
+               comments="", fmt="%.17g")
+    return path
+
+
+@dataclass
+class PlanFile:
+    """A plan read back from JSON: stored samples plus metadata (SI units, base frame).
+
+    ``sample(t)`` interpolates the samples (cubic Hermite in q from q/qd, linear in qd and
+    qdd); at the stored times it returns the stored values exactly.
+    """
+
+    robot: str
+    joint_names: list[str]
+    dt: float
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    segments: list[Segment]
+    gripper: list[GripperEvent]
+    limits: JointLimits
+    tcp_frame: str
+    poses: dict[str, np.ndarray]
+    timing_ms: dict[str, float] = field(default_factory=dict)
+    path: Path | None = None
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1] - self.t[0])
+
+    @property
+    def nq(self) -> int:
+        return int(self.q.shape[1])
+
+    def sample_uniform(self, dt: float | None = None):
+        """Stored samples (t, q, qd, qdd) if ``dt`` is the stored step, else resampled."""
+        if dt is None or abs(dt - self.dt) <= 1e-12:
+            return self.t, self.q, self.qd, self.qdd
+        n = int(np.ceil(self.duration / dt - 1e-9)) + 1
+        t = self.t[0] + np.arange(n) * dt
+        return (t, *self.sample(t))
+
+    def sample(self, t):
+        """(q, qd, qdd) at ``t`` (s): (nq,) each for a scalar, else (M, nq); clamped to the ends."""
+        arr = np.asarray(t, dtype=float)
+        scalar = arr.ndim == 0
+        ts = np.clip(np.atleast_1d(arr), self.t[0], self.t[-1])
+        k = np.clip(np.searchsorted(self.t, ts, side="right") - 1, 0, self.t.size - 2)
+        h = (self.t[k + 1] - self.t[k])[:, None]
+        x = ((ts - self.t[k])[:, None]) / h
+        q0, q1, v0, v1 = self.q[k], self.q[k + 1], self.qd[k], self.qd[k + 1]
+        # cubic Hermite basis
+        h00, h10 = 2 * x**3 - 3 * x**2 + 1, x**3 - 2 * x**2 + x
+        h01, h11 = -2 * x**3 + 3 * x**2, x**3 - x**2
+        q = h00 * q0 + h10 * h * v0 + h01 * q1 + h11 * h * v1
+        qd = v0 + x * (v1 - v0)
+        qdd = self.qdd[k] + x * (self.qdd[k + 1] - self.qdd[k])
+        if scalar:
+            return q[0], qd[0], qdd[0]
+        return q, qd, qdd
+
+
+class _Reader:
+    """Checks one decoded plan dict; every problem becomes one InputError line naming the file."""
+
+    def __init__(self, path: Path):
+        self.where = str(path)
+
+    def fail(self, msg: str):
+        raise InputError(f"{self.where}: {msg}")
+
+    def key(self, d: dict, name: str, ctx: str = ""):
+        if not isinstance(d, dict) or name not in d:
+            self.fail(f"missing key {ctx + name!r}")
+        return d[name]
+
+    def number(self, v, name: str) -> float:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            self.fail(f"{name} must be a finite number, got {v!r}")
+        return float(v)
+
+    def array(self, v, name: str, shape: tuple) -> np.ndarray:
+        try:
+            a = np.array(v, dtype=float)
+        except (TypeError, ValueError):
+            self.fail(f"{name} is not a rectangular numeric array (ragged or non-numeric)")
+        if a.ndim != len(shape) or any(s is not None and a.shape[i] != s for i, s in enumerate(shape)):
+            want = "x".join("N" if s is None else str(s) for s in shape)
+            self.fail(f"{name} has shape {a.shape}, expected {want}")
+        if not np.all(np.isfinite(a)):
+            self.fail(f"{name} contains NaN or infinite values")
+        return a
+
+
+def read_plan_json(path) -> PlanFile:
+    """Read and check an ``sp_motion.plan/1`` file; malformed files raise :class:`InputError`."""
+    path = Path(path)
+    r = _Reader(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read plan file ({exc.strerror or exc})") from None
+    try:
+        d = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+    if not isinstance(d, dict):
+        r.fail("top level must be a JSON object")
+    schema = r.key(d, "schema")
+    if schema != SCHEMA:
+        r.fail(f"schema is {schema!r}, expected {SCHEMA!r}")
+    robot = r.key(d, "robot")
+    names = r.key(d, "joint_names")
+    if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
+        r.fail("joint_names must be a non-empty list of strings")
+    nq = len(names)
+    dt = r.number(r.key(d, "dt"), "dt")
+    if dt <= 0:
+        r.fail(f"dt must be positive, got {dt}")
+    pts = r.key(d, "points")
+    t = r.array(r.key(pts, "t", "points."), "points.t", (None,))
+    if t.size < 2:
+        r.fail("points.t needs at least 2 samples")
+    if np.any(np.diff(t) <= 0):
+        k = int(np.flatnonzero(np.diff(t) <= 0)[0])
+        r.fail(f"points.t is not strictly increasing (index {k + 1}: {t[k + 1]!r} after {t[k]!r})")
+    arrays = {n: r.array(r.key(pts, n, "points."), f"points.{n}", (t.size, nq))
+              for n in ("q", "qd", "qdd")}
+
+    lim = r.key(d, "limits")
+    lim_arrays = {k: r.array(r.key(lim, k, "limits."), f"limits.{k}", (nq,)) for k in _LIMIT_KEYS}
+    # qddd_max is optional in the schema; a file without it records no jerk limit
+    lim_arrays["qddd_max"] = (r.array(lim["qddd_max"], "limits.qddd_max", (nq,))
+                              if isinstance(lim, dict) and "qddd_max" in lim
+                              else np.full(nq, np.finfo(float).max))
+    try:
+        limits = JointLimits(**lim_arrays)
+    except InputError as exc:
+        r.fail(f"limits: {exc}")
+
+    segments = []
+    for i, s in enumerate(r.key(d, "segments") or []):
+        name = r.key(s, "name", f"segments[{i}].")
+        t0 = r.number(r.key(s, "t_start", f"segments[{i}]."), f"segments[{i}].t_start")
+        t1 = r.number(r.key(s, "t_end", f"segments[{i}]."), f"segments[{i}].t_end")
+        if not isinstance(name, str) or t1 < t0:
+            r.fail(f"segments[{i}] must have a string name and t_start <= t_end")
+        segments.append(Segment(name, t0, t1))
+    gripper = []
+    for i, g in enumerate(r.key(d, "gripper") or []):
+        try:
+            gripper.append(GripperEvent(r.number(r.key(g, "t", f"gripper[{i}]."), f"gripper[{i}].t"),
+                                        r.key(g, "action", f"gripper[{i}]."),
+                                        r.number(r.key(g, "width", f"gripper[{i}]."),
+                                                 f"gripper[{i}].width")))
+        except InputError as exc:
+            if str(exc).startswith(r.where):
+                raise
+            r.fail(f"gripper[{i}]: {exc}")
+    tcp = r.key(d, "tcp_frame")
+    poses_d = r.key(d, "poses")
+    if not isinstance(poses_d, dict):
+        r.fail("poses must be an object of 4x4 matrices")
+    for name in REQUIRED_POSES:
+        r.key(poses_d, name, "poses.")
+    poses = {k: r.array(v, f"poses.{k}", (4, 4)) for k, v in poses_d.items()}
+    timing = r.key(d, "timing_ms")
+    if not isinstance(timing, dict):
+        r.fail("timing_ms must be an object")
+    timing = {str(k): r.number(v, f"timing_ms.{k}") for k, v in timing.items()}
+    if not isinstance(robot, str) or not isinstance(tcp, str):
+        r.fail("robot and tcp_frame must be strings")
+    return PlanFile(robot=robot, joint_names=list(names), dt=dt, t=t, q=arrays["q"],
+                    qd=arrays["qd"], qdd=arrays["qdd"], segments=segments, gripper=gripper,
+                    limits=limits, tcp_frame=tcp, poses=poses, timing_ms=timing, path=path)

@@ -1,0 +1,293 @@
+"""Time-optimal, rest-to-rest timing of a joint path with toppra (TOPP-RA).
+
+:func:`time_path` interpolates joint waypoints by a cubic spline ``q(s)`` over the cumulative
+joint-space distance ``s`` (rad), lets toppra's reachability analysis (seidel LP solver) find
+the fastest path speed ``sd(s)`` with ``sd = 0`` at both ends under per-joint velocity and
+acceleration limits (and an optional Cartesian TCP speed cap), and returns a
+:class:`~sp_motion.trajectory.TimedPath` that follows toppra's constant-acceleration
+parametrization (``ParametrizeConstAccel``; the default spline re-fit overshoots the
+acceleration limit by ~10 %).
+
+Between gridpoints the constraints are only met approximately, so the limits handed to toppra
+are scaled by ``safety`` and the result is checked densely against the true limits; if it
+fails, the grid is refined (twice at most) before a :class:`TimingError` is raised.
+toppra is imported on first use (it pulls matplotlib, ~0.8 s).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import TimingError
+from .limits import JointLimits
+from .trajectory import TimedPath, hold
+
+#: Consecutive waypoints closer than this (rad, max-norm) are duplicates and dropped.
+DUPLICATE_TOL = 1e-9
+#: Default number of gridpoints, and the minimum per waypoint interval.
+DEFAULT_GRIDPOINTS = 100
+MIN_POINTS_PER_INTERVAL = 2
+#: Grid refinements tried when the dense check fails (each doubles the grid).
+MAX_REFINEMENTS = 2
+#: Samples per grid interval in the dense post-check.
+CHECK_SAMPLES = 4
+
+_toppra = None  # lazily imported modules + our constraint class
+_constraint_cache: dict = {}
+
+
+def _lazy_toppra():
+    """Import toppra once and define the Cartesian speed constraint on its base class."""
+    global _toppra
+    if _toppra is None:
+        import logging
+
+        import toppra
+        import toppra.algorithm
+        import toppra.constraint as tc
+        from toppra.constants import JVEL_MAXSD
+
+        # toppra logs a warning per failed forward step; our TimingError carries the message.
+        logging.getLogger("toppra").setLevel(logging.ERROR)
+
+        class PathSpeedConstraint(tc.LinearConstraint):
+            """TCP speed cap |dc/dt| = |c'(s)| sd <= v_max, where c(s) is the TCP arc length.
+
+            It is a pure bound on x = sd^2 at each gridpoint (like toppra's joint velocity
+            constraint), so it only needs ``xbound``; written here because toppra has joint-space
+            constraints only and an extra path coordinate would also need a dummy acceleration
+            limit.
+            """
+
+            def __init__(self, arc_spline, v_max: float):
+                super().__init__()
+                self._darc = arc_spline.derivative(1)
+                self.v_max = float(v_max)
+                self.dof = None  # any path dof
+
+            def get_dof(self):
+                return self.dof
+
+            def compute_constraint_params(self, path, gridpoints, *args, **kwargs):
+                dc = np.abs(self._darc(gridpoints))
+                with np.errstate(divide="ignore"):
+                    sd_max = np.where(dc > 1e-12, self.v_max / dc, JVEL_MAXSD)
+                xbound = np.zeros((len(gridpoints), 2))
+                xbound[:, 1] = np.minimum(sd_max, JVEL_MAXSD) ** 2
+                return None, None, None, None, None, None, xbound
+
+        _toppra = (toppra, tc, toppra.algorithm, PathSpeedConstraint)
+    return _toppra
+
+
+def _joint_constraints(limits: JointLimits, safety: float):
+    """toppra joint velocity/acceleration constraints, cached (their __init__ formats strings)."""
+    key = (limits.qd_max.tobytes(), limits.qdd_max.tobytes(), float(safety))
+    cons = _constraint_cache.get(key)
+    if cons is None:
+        _, tc, _, _ = _lazy_toppra()
+        vel = tc.JointVelocityConstraint(limits.qd_max * safety)
+        acc = tc.JointAccelerationConstraint(
+            limits.qdd_max * safety, discretization_scheme=tc.DiscretizationType.Interpolation)
+        if len(_constraint_cache) > 32:
+            _constraint_cache.clear()
+        cons = _constraint_cache[key] = (vel, acc)
+    return cons
+
+
+def _dedupe(waypoints: np.ndarray, path_points: np.ndarray | None):
+    """Drop consecutive duplicates (toppra's spline needs strictly increasing s); keep both ends."""
+    step = np.max(np.abs(np.diff(waypoints, axis=0)), axis=1) if len(waypoints) > 1 else np.zeros(0)
+    keep = np.ones(len(waypoints), dtype=bool)
+    keep[1:] = step > DUPLICATE_TOL
+    if not keep[-1] and keep[1:].any():
+        # the end waypoint duplicates an interior one: keep the exact end instead
+        last_kept = np.flatnonzero(keep)[-1]
+        keep[last_kept] = False
+        keep[-1] = True
+    wp = waypoints[keep]
+    pp = None if path_points is None else path_points[keep]
+    return wp, pp
+
+
+def _grid(s_knots: np.ndarray, n: int) -> np.ndarray:
+    """~n gridpoints on [0, L], at least MIN_POINTS_PER_INTERVAL per knot interval, knots included."""
+    lengths = np.diff(s_knots)
+    per = np.maximum(MIN_POINTS_PER_INTERVAL,
+                     np.ceil((n - 1) * lengths / s_knots[-1]).astype(int))
+    parts = [s_knots[:1]]
+    for a, b, k in zip(s_knots[:-1], s_knots[1:], per):
+        parts.append(np.linspace(a, b, k + 1)[1:])
+    grid = np.concatenate(parts)
+    grid[-1] = s_knots[-1]
+    return grid
+
+
+def _check_inputs(waypoints, limits, path_points, path_speed_max, gridpoints, safety):
+    if not isinstance(limits, JointLimits):
+        raise TimingError(f"limits must be a JointLimits, got {type(limits).__name__}")
+    try:
+        wp = np.array(waypoints, dtype=float)
+    except (TypeError, ValueError):
+        raise TimingError("waypoints must be a numeric (N, nq) array") from None
+    if wp.ndim == 1:
+        wp = wp.reshape(1, -1)
+    if wp.ndim != 2 or wp.shape[0] < 1 or wp.shape[1] != limits.nq:
+        raise TimingError(f"waypoints must have shape (N, {limits.nq}), got {wp.shape}")
+    if not np.all(np.isfinite(wp)):
+        bad = np.argwhere(~np.isfinite(wp))[0]
+        raise TimingError(f"waypoint {bad[0]} joint {bad[1]} is not finite ({wp[tuple(bad)]})")
+    outside = ~limits.within(wp, tol=1e-9)
+    if outside.any():
+        i, j = np.argwhere(outside)[0]
+        raise TimingError(f"waypoint {i} joint {j} = {wp[i, j]:.6f} rad is outside "
+                          f"[{limits.q_min[j]:.6f}, {limits.q_max[j]:.6f}]")
+    pp = None
+    if path_points is not None:
+        pp = np.array(path_points, dtype=float)
+        if pp.shape != (wp.shape[0], 3):
+            raise TimingError(f"path_points must have shape ({wp.shape[0]}, 3), got {pp.shape}")
+        if not np.all(np.isfinite(pp)):
+            raise TimingError("path_points contain NaN or inf")
+    if path_speed_max is not None:
+        v = float(path_speed_max)
+        if not (np.isfinite(v) and v > 0):
+            raise TimingError(f"path_speed_max must be a positive number, got {path_speed_max}")
+        if pp is None:
+            raise TimingError("path_speed_max needs path_points (the TCP positions of the waypoints)")
+    if not (0.0 < float(safety) <= 1.0):
+        raise TimingError(f"safety must be in (0, 1], got {safety}")
+    if gridpoints is not None and (int(gridpoints) != gridpoints or gridpoints < 2):
+        raise TimingError(f"gridpoints must be an integer >= 2, got {gridpoints}")
+    return wp, pp
+
+
+def time_path(waypoints, limits: JointLimits, *, path_points=None, path_speed_max=None,
+              gridpoints=None, safety: float = 0.98) -> TimedPath:
+    """Time-optimal rest-to-rest timing of the joint path through ``waypoints`` (N, nq) rad.
+
+    ``path_points`` (N, 3) are the TCP positions (m) at the waypoints; with
+    ``path_speed_max`` (m/s) the TCP speed along the path is capped.  ``gridpoints`` is
+    toppra's discretisation size (default ~100, waypoints always included).  ``safety``
+    scales the velocity/acceleration limits given to toppra (the returned piece is verified
+    against the unscaled limits).  Duplicate consecutive waypoints are dropped; a path of
+    zero length gives a zero-duration piece.  Raises :class:`TimingError`.
+    """
+    wp, pp = _check_inputs(waypoints, limits, path_points, path_speed_max, gridpoints, safety)
+    wp, pp = _dedupe(wp, pp)
+    if len(wp) < 2:
+        return hold(wp[0], 0.0)
+    s = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(wp, axis=0), axis=1))))
+
+    toppra, tc, algo, PathSpeedConstraint = _lazy_toppra()
+    path = toppra.SplineInterpolator(s, wp)
+    constraints = list(_joint_constraints(limits, safety))
+    arc = None
+    if path_speed_max is not None:
+        from scipy.interpolate import CubicSpline
+
+        # TCP arc length c(s) (chord lengths between the TCP points), splined over the same s
+        c = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(pp, axis=0), axis=1))))
+        arc = CubicSpline(s, c) if c[-1] > 0 else None
+        if arc is not None:
+            constraints.append(PathSpeedConstraint(arc, float(path_speed_max) * safety))
+
+    n = int(gridpoints) if gridpoints is not None else DEFAULT_GRIDPOINTS
+    # Target for the dense check against the *true* limits: halfway between the scaled limits
+    # and the limits, so the 1 kHz samples between check points keep a margin.
+    target = 1.0 - 0.5 * (1.0 - float(safety))
+    grid = _grid(s, n)
+    for attempt in range(MAX_REFINEMENTS + 1):
+        piece = _solve(algo, constraints, path, wp, s, grid)
+        ratios, q_bad = _dense_ratios(piece, limits, arc, path_speed_max)
+        if q_bad is not None:
+            raise TimingError(f"the interpolated path leaves the position limits between waypoints "
+                              f"(joint {q_bad[0]} reaches {q_bad[1]:.6f} rad)")
+        over = np.max(ratios, axis=1) > target  # per grid interval
+        if not over.any():
+            return piece
+        if attempt < MAX_REFINEMENTS:
+            # split the offending intervals (toppra only enforces the limits at gridpoints)
+            a, b = grid[:-1][over], grid[1:][over]
+            extra = (a[:, None] + (b - a)[:, None] * (np.arange(1, 4) / 4.0)[None, :]).ravel()
+            grid = np.union1d(grid, extra)
+    # Still over after refinement: slow the whole piece down uniformly.  Scaling every gridpoint
+    # speed by lam scales qd (and the TCP speed) by lam and qdd by lam^2 exactly.
+    r_vel = float(np.max(ratios[:, [0, 2]]))
+    r_acc = float(np.max(ratios[:, 1]))
+    lam = min(1.0, target / r_vel, np.sqrt(target / r_acc))
+    return TimedPath(wp, s, path.cspl, piece.gridpoints, piece.sd * lam)
+
+
+def _solve(algo, constraints, path, wp, s, grid) -> TimedPath:
+    """One toppra run on ``grid``: rest-to-rest path speeds -> TimedPath."""
+    inst = algo.TOPPRA(constraints, path, gridpoints=grid, solver_wrapper="seidel",
+                       parametrizer="ParametrizeConstAccel")
+    _sdd, sd, _ = inst.compute_parameterization(0.0, 0.0)
+    if sd is None or not np.all(np.isfinite(sd)):
+        raise TimingError(f"toppra could not time the path ({len(wp)} waypoints, length "
+                          f"{s[-1]:.4g} rad): {inst.problem_data.return_code.value}")
+    sd = np.maximum(sd, 0.0)
+    sd[0] = sd[-1] = 0.0
+    try:
+        return TimedPath(wp, s, path.cspl, grid, sd)
+    except Exception as exc:  # degenerate time law from toppra
+        raise TimingError(f"toppra returned an unusable time law: {exc}") from None
+
+
+def _dense_ratios(piece: TimedPath, limits: JointLimits, arc, path_speed_max):
+    """Per grid interval, the largest |qd|/qd_max, |qdd|/qdd_max, TCP speed/cap: (K-1, 3).
+
+    Also returns (joint, value) of the first position-limit violation, or None.
+    """
+    tg = piece.t_grid
+    frac = np.arange(CHECK_SAMPLES + 1) / (CHECK_SAMPLES + 1)
+    t = (tg[:-1, None] + np.diff(tg)[:, None] * frac[None, :]).ravel()
+    t = np.append(t, tg[-1] * (1 - 1e-12))
+    q, qd, qdd = piece.sample(t)
+    n_int = tg.size - 1
+    out = np.zeros((n_int, 3))
+    rv = np.max(np.abs(qd) / limits.qd_max, axis=1)
+    ra = np.max(np.abs(qdd) / limits.qdd_max, axis=1)
+    shape = (n_int, CHECK_SAMPLES + 1)
+    out[:, 0] = rv[:-1].reshape(shape).max(axis=1)
+    out[:, 1] = ra[:-1].reshape(shape).max(axis=1)
+    out[-1, :2] = np.maximum(out[-1, :2], [rv[-1], ra[-1]])
+    if arc is not None:
+        s, sd, _ = piece.path_position(t)
+        rc = np.abs(arc(s, 1)) * sd / float(path_speed_max)
+        out[:, 2] = rc[:-1].reshape(shape).max(axis=1)
+    bad = ~limits.within(q, tol=1e-9)
+    q_bad = None
+    if bad.any():
+        i, j = np.argwhere(bad)[0]
+        q_bad = (int(j), float(q[i, j]))
+    return out, q_bad
+
+
+def trapezoid_duration(distance: float, v_max: float, a_max: float) -> float:
+    """Time-optimal rest-to-rest duration (s) over ``distance`` with speed/acceleration caps.
+
+    Reference for a straight joint-space line (used by the tests and the benchmark).
+    """
+    d, v, a = abs(float(distance)), float(v_max), float(a_max)
+    if d == 0.0:
+        return 0.0
+    if d <= v * v / a:  # triangle: never reaches v_max
+        return 2.0 * np.sqrt(d / a)
+    return d / v + v / a
+
+
+def straight_line_duration(q0, q1, limits: JointLimits, safety: float = 1.0) -> float:
+    """Analytic time-optimal duration of the straight joint-space line q0 -> q1 (s).
+
+    On a straight line all joints move in proportion, so the path speed is capped by the
+    tightest joint: v = min_j qd_max_j / |dq_j|, a = min_j qdd_max_j / |dq_j| (per unit s).
+    """
+    dq = np.abs(np.asarray(q1, float) - np.asarray(q0, float))
+    moving = dq > 0
+    if not moving.any():
+        return 0.0
+    v = np.min(limits.qd_max[moving] * safety / dq[moving])
+    a = np.min(limits.qdd_max[moving] * safety / dq[moving])
+    return trapezoid_duration(1.0, v, a)

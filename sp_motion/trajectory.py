@@ -1,0 +1,274 @@
+"""Timed joint trajectories: rest-to-rest pieces and their concatenation.
+
+A :class:`TimedPath` is one rest-to-rest piece produced by :func:`sp_motion.timing.time_path`:
+a geometric joint path ``q(s)`` (cubic spline in the path coordinate ``s``, the cumulative
+joint-space distance in rad) and a time law ``s(t)`` that is piecewise constant-acceleration
+between gridpoints (toppra's ``ParametrizeConstAccel`` output, evaluated here vectorised —
+toppra's own evaluator loops in Python per sample).  A :class:`Trajectory` chains named pieces
+in time; it is what a pick plan carries.
+
+Sampling convention: ``sample(t)`` is right-continuous.  Before the start and from the end on,
+the robot is at rest (``qd = qdd = 0``); at an internal piece boundary the state of the piece
+that starts there is returned (same ``q``, ``qd = 0``).  Times in s, joints in rad.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from .errors import InputError
+
+#: Largest position jump (rad) tolerated where two pieces are joined.
+JOIN_TOL = 1e-6
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A named time interval [t_start, t_end] of a trajectory (s)."""
+
+    name: str
+    t_start: float
+    t_end: float
+
+    @property
+    def duration(self) -> float:
+        return self.t_end - self.t_start
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "t_start": float(self.t_start), "t_end": float(self.t_end)}
+
+
+@dataclass(frozen=True)
+class GripperEvent:
+    """Gripper command at time ``t`` (s): ``action`` "open" | "close" to ``width`` (m)."""
+
+    t: float
+    action: str
+    width: float
+
+    def __post_init__(self) -> None:
+        if self.action not in ("open", "close"):
+            raise InputError(f"gripper action must be 'open' or 'close', got {self.action!r}")
+        for name in ("t", "width"):
+            v = float(getattr(self, name))
+            if not np.isfinite(v) or v < 0:
+                raise InputError(f"gripper event {name} must be finite and >= 0, got {v}")
+            object.__setattr__(self, name, v)
+
+    def to_dict(self) -> dict:
+        return {"t": self.t, "action": self.action, "width": self.width}
+
+
+def _as_times(t) -> tuple[np.ndarray, bool]:
+    arr = np.asarray(t, dtype=float)
+    if arr.ndim > 1:
+        raise InputError(f"sample times must be a scalar or a 1-D array, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise InputError("sample times must be finite")
+    return np.atleast_1d(arr), arr.ndim == 0
+
+
+class TimedPath:
+    """One rest-to-rest piece: ``q(t) = path(s(t))`` with a constant-acceleration time law.
+
+    Build it with :func:`sp_motion.timing.time_path` or :func:`hold`.  Attributes (read-only):
+    ``waypoints`` (N, nq) joint waypoints the path interpolates (duplicates removed),
+    ``s_waypoints`` (N,) their path coordinates, ``gridpoints`` (K,) toppra's path
+    discretisation, ``sd`` (K,) path speed at the gridpoints, ``t_grid`` (K,) the times
+    at which the gridpoints are passed, ``duration`` (s).
+    """
+
+    def __init__(self, waypoints: np.ndarray, s_waypoints: np.ndarray, spline,
+                 gridpoints: np.ndarray, sd: np.ndarray):
+        self.waypoints = np.asarray(waypoints, dtype=float)
+        self.s_waypoints = np.asarray(s_waypoints, dtype=float)
+        self._q = spline  # scipy CubicSpline q(s) or None for a hold
+        self.gridpoints = np.asarray(gridpoints, dtype=float)
+        self.sd = np.asarray(sd, dtype=float)
+        if spline is None:
+            self._dq = self._ddq = None
+            self.t_grid = np.asarray(self.gridpoints, dtype=float)  # [0, duration]
+            self._u = np.zeros(max(self.t_grid.size - 1, 0))
+        else:
+            self._dq = spline.derivative(1)
+            self._ddq = spline.derivative(2)
+            ds = np.diff(self.gridpoints)
+            vsum = self.sd[:-1] + self.sd[1:]
+            if np.any(vsum <= 0):
+                raise InputError("time law has a stop inside the path (zero speed at two "
+                                 "consecutive gridpoints)")
+            # constant path acceleration u on each grid interval: sd^2 is linear in s there
+            self._u = 0.5 * (self.sd[1:] ** 2 - self.sd[:-1] ** 2) / ds
+            self.t_grid = np.concatenate(([0.0], np.cumsum(2.0 * ds / vsum)))
+        for a in (self.waypoints, self.s_waypoints, self.gridpoints, self.sd, self.t_grid):
+            a.setflags(write=False)
+
+    @property
+    def duration(self) -> float:
+        return float(self.t_grid[-1]) if self.t_grid.size else 0.0
+
+    @property
+    def nq(self) -> int:
+        return int(self.waypoints.shape[1])
+
+    @property
+    def q_start(self) -> np.ndarray:
+        return self.waypoints[0].copy()
+
+    @property
+    def q_end(self) -> np.ndarray:
+        return self.waypoints[-1].copy()
+
+    def path_position(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Path coordinate and its derivatives (s, sd, sdd) at times ``t`` (array, s)."""
+        t = np.asarray(t, dtype=float)
+        if self._q is None or self.t_grid.size < 2:
+            z = np.zeros_like(t)
+            return z, z.copy(), z.copy()
+        tc = np.clip(t, 0.0, self.t_grid[-1])
+        i = np.clip(np.searchsorted(self.t_grid, tc, side="right") - 1, 0, self._u.size - 1)
+        dt = tc - self.t_grid[i]
+        u = self._u[i]
+        s = self.gridpoints[i] + self.sd[i] * dt + 0.5 * u * dt * dt
+        sd = self.sd[i] + u * dt
+        # at rest outside [0, duration) (right-continuous convention)
+        outside = (t < 0.0) | (t >= self.t_grid[-1])
+        sd = np.where(outside, 0.0, np.maximum(sd, 0.0))
+        u = np.where(outside, 0.0, u)
+        s = np.clip(s, self.gridpoints[0], self.gridpoints[-1])
+        return s, sd, u
+
+    def sample(self, t):
+        """Joint position, velocity, acceleration at ``t``: (nq,) each for a scalar, else (M, nq)."""
+        ts, scalar = _as_times(t)
+        if self._q is None:
+            q = np.broadcast_to(self.waypoints[0], (ts.size, self.nq)).copy()
+            qd = np.zeros_like(q)
+            qdd = np.zeros_like(q)
+        else:
+            s, sd, u = self.path_position(ts)
+            dq = self._dq(s)
+            q = self._q(s)
+            qd = dq * sd[:, None]
+            qdd = self._ddq(s) * (sd * sd)[:, None] + dq * u[:, None]
+            # pin the endpoints exactly on the waypoints (no spline round-off at the joins)
+            q[s <= self.gridpoints[0]] = self.waypoints[0]
+            q[s >= self.gridpoints[-1]] = self.waypoints[-1]
+        if scalar:
+            return q[0], qd[0], qdd[0]
+        return q, qd, qdd
+
+    def __repr__(self) -> str:
+        return (f"TimedPath(duration={self.duration:.4f} s, nq={self.nq}, "
+                f"waypoints={len(self.waypoints)}, gridpoints={len(self.gridpoints)})")
+
+
+def hold(q, duration: float) -> TimedPath:
+    """A piece where the robot rests at ``q`` (rad) for ``duration`` s (may be 0)."""
+    q = np.asarray(q, dtype=float).reshape(1, -1)
+    duration = float(duration)
+    if not np.all(np.isfinite(q)) or q.shape[1] == 0:
+        raise InputError(f"hold needs a finite, non-empty configuration, got {q.ravel().tolist()}")
+    if not np.isfinite(duration) or duration < 0:
+        raise InputError(f"hold duration must be finite and >= 0, got {duration}")
+    grid = np.array([0.0, duration])
+    return TimedPath(q, np.zeros(1), None, grid, np.zeros(2))
+
+
+class Trajectory:
+    """Named rest-to-rest pieces chained in time; ``sample`` / ``sample_uniform`` are vectorised.
+
+    Build with :meth:`from_pieces`.  ``segments`` lists the non-empty pieces with their
+    absolute time intervals (s).
+    """
+
+    def __init__(self, names: Sequence[str], pieces: Sequence[TimedPath]):
+        self._names = list(names)
+        self._pieces = list(pieces)
+        durations = np.array([p.duration for p in self._pieces], dtype=float)
+        self._t0 = np.concatenate(([0.0], np.cumsum(durations)))
+        self.segments: list[Segment] = [
+            Segment(n, float(self._t0[k]), float(self._t0[k + 1]))
+            for k, n in enumerate(self._names) if durations[k] > 0.0
+        ]
+
+    @classmethod
+    def from_pieces(cls, pieces: Sequence[tuple[str, TimedPath]]) -> "Trajectory":
+        """Chain ``[(name, TimedPath), ...]``; each piece must start where the previous ended."""
+        pieces = list(pieces)
+        if not pieces:
+            raise InputError("a trajectory needs at least one piece")
+        names, paths = [], []
+        for k, item in enumerate(pieces):
+            try:
+                name, path = item
+            except (TypeError, ValueError):
+                raise InputError(f"piece {k} must be a (name, TimedPath) pair") from None
+            if not isinstance(path, TimedPath):
+                raise InputError(f"piece {k} ({name!r}) is a {type(path).__name__}, not a TimedPath")
+            if paths:
+                prev = paths[-1]
+                if path.nq != prev.nq:
+                    raise InputError(f"piece {name!r} has {path.nq} joints, previous has {prev.nq}")
+                gap = float(np.max(np.abs(path.waypoints[0] - prev.waypoints[-1])))
+                if gap > JOIN_TOL:
+                    raise InputError(f"piece {name!r} starts {gap:.3g} rad away from where "
+                                     f"{names[-1]!r} ends (must be continuous)")
+            names.append(str(name))
+            paths.append(path)
+        return cls(names, paths)
+
+    @property
+    def pieces(self) -> list[tuple[str, TimedPath]]:
+        return list(zip(self._names, self._pieces))
+
+    @property
+    def duration(self) -> float:
+        return float(self._t0[-1])
+
+    @property
+    def nq(self) -> int:
+        return self._pieces[0].nq
+
+    @property
+    def q_start(self) -> np.ndarray:
+        return self._pieces[0].q_start
+
+    @property
+    def q_end(self) -> np.ndarray:
+        return self._pieces[-1].q_end
+
+    def sample(self, t):
+        """(q, qd, qdd) at ``t`` (s): (nq,) each for a scalar, else (M, nq)."""
+        ts, scalar = _as_times(t)
+        q = np.empty((ts.size, self.nq))
+        qd = np.zeros_like(q)
+        qdd = np.zeros_like(q)
+        q[:] = self._pieces[0].waypoints[0]
+        # piece k owns [t0_k, t0_{k+1}); times at/after the end are at rest at the last q
+        k = np.searchsorted(self._t0[1:], ts, side="right")
+        after = k >= len(self._pieces)
+        q[after] = self._pieces[-1].waypoints[-1]
+        for j in np.unique(k[~after & (ts >= 0.0)]):
+            m = k == j
+            q[m], qd[m], qdd[m] = self._pieces[j].sample(ts[m] - self._t0[j])
+        if scalar:
+            return q[0], qd[0], qdd[0]
+        return q, qd, qdd
+
+    def sample_uniform(self, dt: float = 1e-3):
+        """Samples at t_k = k·dt, k = 0..ceil(duration/dt): the last sample is the final state at rest."""
+        dt = float(dt)
+        if not np.isfinite(dt) or dt <= 0:
+            raise InputError(f"dt must be a positive number, got {dt}")
+        n = int(np.ceil(self.duration / dt - 1e-9)) + 1
+        t = np.arange(n) * dt
+        q, qd, qdd = self.sample(t)
+        return t, q, qd, qdd
+
+    def __repr__(self) -> str:
+        segs = ", ".join(f"{s.name}={s.duration:.3f}s" for s in self.segments)
+        return f"Trajectory(duration={self.duration:.4f} s, nq={self.nq}, [{segs}])"

@@ -1,0 +1,195 @@
+"""Validation of a timed trajectory at a fixed sampling rate (default 1 kHz).
+
+Checks on the samples ``t_k, q_k, qd_k, qdd_k`` (rad, rad/s, rad/s²):
+
+* all values finite, ``t`` uniformly spaced (a final sample may hold the rest state);
+* positions within ``[q_min, q_max]``, ``|qd| <= qd_max``, ``|qdd| <= qdd_max``;
+* continuity: ``|q_{k+1} - q_k| <= dt · qd_max`` (no jumps);
+* consistency with finite differences: over every sample interval the mean velocity
+  ``(q_{k+1} - q_k)/dt`` must lie within the range spanned by ``qd_k`` and ``qd_{k+1}`` and the
+  mean acceleration ``(qd_{k+1} - qd_k)/dt`` within the range of ``qdd_k, qdd_{k+1}``, up to a
+  tolerance.  This bracket form is used instead of comparing ``qdd`` to a central difference
+  because a time-optimal trajectory's acceleration jumps (bang-bang); the mean of a
+  piecewise-smooth signal over an interval still lies between its end values up to the
+  variation inside the interval;
+* starts and ends at rest (``qd = 0``).
+
+:func:`validate_trajectory` raises :class:`ValidationError` naming joint, time and value, and
+returns a :class:`ValidationReport` with the largest ratio to each limit otherwise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import ValidationError
+from .limits import JointLimits
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    """Tolerances of :func:`validate_trajectory`.
+
+    ``q`` (rad) on position limits; ``rel`` relative slack on velocity/acceleration limits;
+    ``fd_vel`` / ``fd_acc`` slack of the finite-difference brackets as fractions of qd_max /
+    qdd_max (the velocity bracket also allows the A·dt/4 a peak inside an interval can add); ``rest`` (fraction of qd_max) for "at rest" at both ends.
+    """
+
+    q: float = 1e-7
+    rel: float = 1e-6
+    fd_vel: float = 1e-3
+    fd_acc: float = 0.1
+    rest: float = 1e-6
+
+
+@dataclass
+class ValidationReport:
+    """Outcome of a successful validation: ratios (1 = at the limit), per joint and overall."""
+
+    n_samples: int
+    dt: float
+    duration: float
+    q_ratio: np.ndarray       # (nq,) max |q - centre| / half range
+    qd_ratio: np.ndarray      # (nq,) max |qd| / qd_max
+    qdd_ratio: np.ndarray     # (nq,) max |qdd| / qdd_max
+    qddd_ratio: np.ndarray    # (nq,) max |finite-difference jerk| / qddd_max (informational)
+    fd_vel_error: float       # largest bracket excess of the mean velocity (rad/s)
+    fd_acc_error: float       # largest bracket excess of the mean acceleration (rad/s²)
+    joint_names: list[str] = field(default_factory=list)
+
+    @property
+    def max_ratios(self) -> dict[str, float]:
+        return {"q": float(self.q_ratio.max()), "qd": float(self.qd_ratio.max()),
+                "qdd": float(self.qdd_ratio.max()), "qddd": float(self.qddd_ratio.max())}
+
+    def summary(self) -> str:
+        r = self.max_ratios
+        return (f"{self.n_samples} samples at {1 / self.dt:.0f} Hz over {self.duration:.3f} s: "
+                f"max |qd|/limit {r['qd']:.3f}, |qdd|/limit {r['qdd']:.3f}, "
+                f"position use {r['q']:.3f}")
+
+    def to_dict(self) -> dict:
+        return {"n_samples": self.n_samples, "dt": self.dt, "duration": self.duration,
+                "max_ratios": self.max_ratios,
+                "qd_ratio": self.qd_ratio.tolist(), "qdd_ratio": self.qdd_ratio.tolist(),
+                "q_ratio": self.q_ratio.tolist(), "qddd_ratio": self.qddd_ratio.tolist()}
+
+
+def _fail(what: str, j: int, t: float, value: float, limit: float, names, unit: str):
+    joint = f"joint {j} ({names[j]})" if names and j < len(names) else f"joint {j}"
+    raise ValidationError(f"{what} of {joint} at t={t:.4f} s is {value:.6g} {unit}, "
+                          f"limit {limit:.6g} {unit}")
+
+
+def _first(mask: np.ndarray):
+    k, j = np.argwhere(mask)[0]
+    return int(k), int(j)
+
+
+def validate_samples(t, q, qd, qdd, limits: JointLimits, *, joint_names=None,
+                     tol: Tolerances | None = None) -> ValidationReport:
+    """Validate uniformly sampled trajectory arrays (M,) and (M, nq); see the module doc."""
+    tol = tol or Tolerances()
+    t = np.asarray(t, dtype=float)
+    q, qd, qdd = (np.asarray(a, dtype=float) for a in (q, qd, qdd))
+    names = list(joint_names) if joint_names is not None else []
+    nq = limits.nq
+    if t.ndim != 1 or t.size < 2:
+        raise ValidationError(f"need at least 2 samples, got t of shape {t.shape}")
+    for name, a in (("q", q), ("qd", qd), ("qdd", qdd)):
+        if a.shape != (t.size, nq):
+            raise ValidationError(f"{name} has shape {a.shape}, expected ({t.size}, {nq})")
+        if not np.all(np.isfinite(a)):
+            k, j = _first(~np.isfinite(a))
+            raise ValidationError(f"{name} of joint {j} is not finite at t={t[k]:.4f} s")
+    if not np.all(np.isfinite(t)):
+        raise ValidationError("sample times are not finite")
+    h = np.diff(t)
+    dt = float(h[0])
+    if dt <= 0 or np.any(np.abs(h[:-1] - dt) > 1e-9 + 1e-6 * dt) or not (0 < h[-1] <= dt * (1 + 1e-6) + 1e-9):
+        raise ValidationError("sample times must be increasing and uniformly spaced")
+
+    # limits
+    lo, hi = limits.q_min - tol.q, limits.q_max + tol.q
+    bad = (q < lo) | (q > hi)
+    if bad.any():
+        k, j = _first(bad)
+        lim = limits.q_min[j] if q[k, j] < lo[j] else limits.q_max[j]
+        _fail("position", j, t[k], q[k, j], lim, names, "rad")
+    for what, a, lim, unit in (("velocity", qd, limits.qd_max, "rad/s"),
+                               ("acceleration", qdd, limits.qdd_max, "rad/s²")):
+        bad = np.abs(a) > lim * (1 + tol.rel)
+        if bad.any():
+            k, j = _first(bad)
+            _fail(what, j, t[k], a[k, j], lim[j], names, unit)
+
+    # continuity
+    dq = np.diff(q, axis=0)
+    step_max = h[:, None] * limits.qd_max * (1 + tol.rel) + tol.q
+    bad = np.abs(dq) > step_max
+    if bad.any():
+        k, j = _first(bad)
+        _fail("position jump", j, t[k], dq[k, j], step_max[k, j], names, "rad")
+
+    # finite-difference brackets
+    def bracket_excess(mean, a0, a1):
+        return np.maximum(mean - np.maximum(a0, a1), np.minimum(a0, a1) - mean)
+
+    ev = bracket_excess(dq / h[:, None], qd[:-1], qd[1:])
+    # qd may peak inside an interval: with |qdd| <= A the mean exceeds the end values by <= A·h/4
+    tol_v = tol.fd_vel * limits.qd_max + 0.25 * h.max() * limits.qdd_max * (1 + tol.rel)
+    bad = ev > tol_v
+    if bad.any():
+        k, j = _first(bad)
+        _fail("velocity inconsistent with positions: mean velocity - qd", j, t[k],
+              ev[k, j], tol_v[j], names, "rad/s")
+    dqd = np.diff(qd, axis=0)
+    ea = bracket_excess(dqd / h[:, None], qdd[:-1], qdd[1:])
+    tol_a = tol.fd_acc * limits.qdd_max
+    bad = ea > tol_a
+    if bad.any():
+        k, j = _first(bad)
+        _fail("acceleration inconsistent with velocities: mean acceleration - qdd", j, t[k],
+              ea[k, j], tol_a[j], names, "rad/s²")
+
+    # rest at both ends
+    for k, where in ((0, "start"), (t.size - 1, "end")):
+        bad = np.abs(qd[k]) > tol.rest * limits.qd_max
+        if bad.any():
+            j = int(np.flatnonzero(bad)[0])
+            _fail(f"velocity at the {where} (must be at rest)", j, t[k], qd[k, j], 0.0, names,
+                  "rad/s")
+
+    centre = 0.5 * (limits.q_max + limits.q_min)
+    half = 0.5 * (limits.q_max - limits.q_min)
+    jerk = np.abs(np.diff(qdd, axis=0)) / h[:, None]
+    return ValidationReport(
+        n_samples=int(t.size), dt=dt, duration=float(t[-1] - t[0]),
+        q_ratio=np.max(np.abs(q - centre) / half, axis=0),
+        qd_ratio=np.max(np.abs(qd), axis=0) / limits.qd_max,
+        qdd_ratio=np.max(np.abs(qdd), axis=0) / limits.qdd_max,
+        qddd_ratio=np.max(jerk, axis=0) / limits.qddd_max,
+        fd_vel_error=float(max(ev.max(), 0.0)), fd_acc_error=float(max(ea.max(), 0.0)),
+        joint_names=names)
+
+
+def validate_trajectory(traj, limits: JointLimits, dt: float = 1e-3, *, tol: Tolerances | None = None,
+                        joint_names=None) -> ValidationReport:
+    """Sample ``traj`` every ``dt`` s and validate it against ``limits``.
+
+    ``traj`` is a :class:`~sp_motion.trajectory.Trajectory` (or anything with
+    ``sample_uniform(dt)``) or a :class:`~sp_motion.export.PlanFile`; a PlanFile stored at this
+    ``dt`` is checked on its own samples (what a driver streams), otherwise it is resampled.
+    """
+    if limits.nq != traj.nq:
+        raise ValidationError(f"trajectory has {traj.nq} joints, limits have {limits.nq}")
+    if joint_names is None:
+        joint_names = getattr(traj, "joint_names", None)
+    stored = getattr(traj, "t", None)
+    if stored is not None and abs(float(getattr(traj, "dt", -1.0)) - dt) <= 1e-12:
+        t, q, qd, qdd = traj.t, traj.q, traj.qd, traj.qdd
+    else:
+        t, q, qd, qdd = traj.sample_uniform(dt)
+    return validate_samples(t, q, qd, qdd, limits, joint_names=joint_names, tol=tol)
