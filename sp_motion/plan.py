@@ -1,0 +1,501 @@
+"""The pick planner: grasp -> candidates -> IK -> straight lines -> collision check -> toppra ->
+validated :class:`PickPlan`.
+
+Stages (each a module of its own):
+  targets    grasp -> candidate TCP poses (nominal + 180° flip, optional tilt/yaw offsets)
+  ik         pre-grasp IK per candidate (placo QP, several seeds); rank by joint-space cost
+  cartesian  approach (pre-grasp -> grasp) and lift (grasp -> +z) as straight TCP lines
+  collision  self / ground (/ scene) checks on every waypoint and the transfer
+  timing     toppra per segment, rest-to-rest: transfer, approach, grasp (hold), lift, retreat
+  validate   1 kHz check of limits and consistency; a failing plan is never returned
+
+Only the best-ranked candidate is carried through the later stages; the next one is tried if
+it fails there. Candidates of tier 1/2 (tilt / yaw offsets) are only looked at when every
+tier-0 candidate (nominal, flip) failed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+import yaml
+
+from .cartesian import CartesianPath, cartesian_line
+from .collision import CollisionChecker, interpolate_joint_path
+from .errors import (CartesianPathError, CollisionError, InputError, NoFeasibleCandidateError,
+                     PlanningError, StartStateError, TimingError, UnreachableError)
+from .grasp import Grasp
+from .ik import IKSolver, seeds_for, validate_start
+from .robot import Robot, load_robot
+from .targets import (APPROACH_MODES, GraspCandidate, PickPoses, approach_distances,
+                      grasp_candidates, pick_poses)
+
+
+@dataclass
+class PlanConfig:
+    """Tunable parameters of :func:`plan_pick` (SI units; angles in degrees for readability).
+
+    Geometry: ``approach_distance`` (pre-grasp distance back along the approach, m), accepted
+    down to ``min_approach_distance`` (tried in ``approach_distance_steps`` steps, like MoveIt
+    Task Constructor's MoveRelative min/max), ``lift_height`` (m, world +z), ``retreat``
+    (optional world offset after the lift, m).
+    Approach: ``approach_mode`` "top_down" | "camera_ray" | "vector" (``approach_vector``),
+    ``approach_tilt_deg``; candidates: ``symmetric`` (try the 180° flip), ``tilt_offsets_deg``
+    (about the object axis), ``yaw_offsets_deg`` (about the approach; relaxes closing ⟂ axis).
+    Speed: ``cartesian_speed`` (TCP cap on approach/lift/retreat, m/s), ``velocity_scaling`` /
+    ``acceleration_scaling`` (fractions of the datasheet limits, (0, 1]).
+    Collision: ``check_collisions``, ``collision_margin`` (m, robot vs ground/scene),
+    ``self_collision_margin`` (m), ``ground_z`` (m), ``finger_soil_depth`` (m the fingers may
+    reach below the ground).
+    Gripper: ``gripper_open_margin`` (m added to the object width), ``gripper_close_duration``
+    (s; None = from the gripper's speed), ``grip_width`` (commanded closed width, m; None =
+    grasp width − ``grip_squeeze``), ``grip_squeeze``.
+    Numerics: ``cartesian_step`` (m between line waypoints), ``max_joint_step`` (rad per line
+    waypoint), ``line_tolerance`` (m, TCP deviation between waypoints), ``ik_random_seeds``,
+    ``transfer_check_step`` (rad between transfer collision checks), ``timing_gridpoints``,
+    ``timing_safety``, ``dt`` (validation / export sampling, s).
+    """
+
+    approach_distance: float = 0.10
+    min_approach_distance: float = 0.04
+    approach_distance_steps: int = 3
+    lift_height: float = 0.15
+    retreat: list[float] | None = None
+    approach_mode: str = "top_down"
+    approach_vector: list[float] | None = None
+    approach_tilt_deg: float = 0.0
+    symmetric: bool = True
+    tilt_offsets_deg: list[float] = field(default_factory=lambda: [20.0, -20.0])
+    yaw_offsets_deg: list[float] = field(default_factory=list)
+    cartesian_speed: float = 0.25
+    velocity_scaling: float = 1.0
+    acceleration_scaling: float = 1.0
+    check_collisions: bool = True
+    collision_margin: float = 0.01
+    self_collision_margin: float = 0.0
+    ground_z: float = 0.0
+    finger_soil_depth: float = 0.05
+    gripper_open_margin: float = 0.02
+    gripper_close_duration: float | None = None
+    grip_width: float | None = None
+    grip_squeeze: float = 0.005
+    transfer_via_home: bool = True
+    cartesian_step: float = 0.02
+    max_joint_step: float = 0.3
+    line_tolerance: float = 5e-4
+    ik_random_seeds: int = 3
+    transfer_check_step: float = 0.1
+    timing_gridpoints: int | None = None
+    timing_safety: float = 0.98
+    dt: float = 1e-3
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> "PlanConfig":
+        """Raise InputError naming the first bad field."""
+        pos = ("approach_distance", "min_approach_distance", "lift_height", "cartesian_speed",
+               "cartesian_step", "max_joint_step", "line_tolerance", "transfer_check_step", "dt")
+        for name in pos:
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise InputError(f"config {name} must be a positive number, got {v!r}")
+        nonneg = ("collision_margin", "self_collision_margin", "finger_soil_depth",
+                  "gripper_open_margin", "grip_squeeze")
+        for name in nonneg:
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise InputError(f"config {name} must be a non-negative number, got {v!r}")
+        if self.min_approach_distance > self.approach_distance:
+            raise InputError(f"config min_approach_distance ({self.min_approach_distance}) exceeds "
+                             f"approach_distance ({self.approach_distance})")
+        for name in ("velocity_scaling", "acceleration_scaling", "timing_safety"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not (0 < v <= 1):
+                raise InputError(f"config {name} must be in (0, 1], got {v!r}")
+        if self.approach_mode not in APPROACH_MODES:
+            raise InputError(f"config approach_mode must be one of {', '.join(APPROACH_MODES)}, "
+                             f"got {self.approach_mode!r}")
+        for name in ("retreat", "approach_vector"):
+            v = getattr(self, name)
+            if v is not None:
+                a = np.asarray(v, dtype=float).reshape(-1)
+                if a.size != 3 or not np.all(np.isfinite(a)):
+                    raise InputError(f"config {name} must be 3 finite numbers, got {v!r}")
+                setattr(self, name, [float(x) for x in a])
+        if not math.isfinite(self.ground_z) or not math.isfinite(self.approach_tilt_deg):
+            raise InputError("config ground_z / approach_tilt_deg must be finite")
+        for name in ("tilt_offsets_deg", "yaw_offsets_deg"):
+            v = [float(x) for x in (getattr(self, name) or [])]
+            if not all(math.isfinite(x) for x in v):
+                raise InputError(f"config {name} must be finite angles")
+            setattr(self, name, v)
+        if self.gripper_close_duration is not None and not (self.gripper_close_duration >= 0):
+            raise InputError("config gripper_close_duration must be >= 0 s")
+        if int(self.approach_distance_steps) < 1 or int(self.ik_random_seeds) < 0:
+            raise InputError("config approach_distance_steps must be >= 1 and ik_random_seeds >= 0")
+        return self
+
+    # --- files ---------------------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any] | None) -> "PlanConfig":
+        d = dict(d or {})
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise InputError(f"unknown plan config keys: {', '.join(unknown)}")
+        try:
+            return cls(**d)
+        except TypeError as exc:
+            raise InputError(f"bad plan config: {exc}") from exc
+
+    def to_yaml(self, path) -> None:
+        """Write the config as YAML (e.g. tuned parameters from the notebook)."""
+        Path(path).write_text(yaml.safe_dump(self.to_dict(), sort_keys=False))
+
+    @classmethod
+    def from_yaml(cls, path) -> "PlanConfig":
+        """Read a YAML written by :meth:`to_yaml` (missing keys keep their defaults)."""
+        try:
+            d = yaml.safe_load(Path(path).read_text())
+        except yaml.YAMLError as exc:
+            raise InputError(f"{path}: invalid YAML ({exc})") from exc
+        if d is not None and not isinstance(d, dict):
+            raise InputError(f"{path}: a plan config must be a mapping")
+        return cls.from_dict(d)
+
+
+@dataclass
+class CandidateOutcome:
+    """What happened to one candidate: ``status`` "chosen" | "feasible" | "failed" |
+    "not evaluated"; ``reason`` in words; ``cost`` (s-like joint-space distance, lower = better)."""
+
+    candidate: GraspCandidate
+    status: str
+    reason: str = ""
+    cost: float | None = None
+    approach_distance: float | None = None
+    residual: tuple[float, float] | None = None
+
+    @property
+    def name(self) -> str:
+        return self.candidate.name
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "status": self.status, "reason": self.reason, "cost": self.cost,
+                "approach_distance": self.approach_distance, "flip": self.candidate.flip,
+                "tilt_deg": math.degrees(self.candidate.tilt), "yaw_deg": math.degrees(self.candidate.yaw)}
+
+
+@dataclass
+class PickPlan:
+    """A validated, timed pick. ``trajectory`` (sp_motion.trajectory.Trajectory) starts at
+    ``q_start`` and ends at rest after the lift (or retreat); ``segments`` name its parts;
+    ``gripper`` holds the open/close events; ``poses`` the key ``world_T_tcp``;
+    ``timing_ms`` planning time per stage."""
+
+    robot: Robot
+    grasp: Grasp
+    trajectory: Any
+    segments: list
+    gripper: list
+    candidate: GraspCandidate
+    candidates: list[CandidateOutcome]
+    poses: dict[str, pin.SE3]
+    timing_ms: dict[str, float]
+    approach_distance_used: float
+    config: PlanConfig
+    q_start: np.ndarray
+    waypoints: dict[str, np.ndarray]
+    validation: Any = None
+
+    @property
+    def duration(self) -> float:
+        return float(self.trajectory.duration)
+
+    def segment(self, name: str):
+        """The segment called ``name`` (KeyError if absent)."""
+        for s in self.segments:
+            if s.name == name:
+                return s
+        raise KeyError(name)
+
+    def to_json(self, path, dt: float | None = None) -> None:
+        """Write the ``sp_motion.plan/1`` JSON (samples every ``dt`` s, default config.dt)."""
+        from .export import write_plan_json
+
+        write_plan_json(self, path, dt=self.config.dt if dt is None else dt)
+
+    def to_csv(self, path, dt: float | None = None) -> None:
+        """Write the samples (t, q, qd, qdd) as CSV."""
+        from .export import write_plan_csv
+
+        write_plan_csv(self, path, dt=self.config.dt if dt is None else dt)
+
+    def summary(self) -> str:
+        """A few lines for humans: candidate, segments, planning time."""
+        p = self.poses["grasp"].translation
+        lines = [
+            f"pick plan for {self.robot.name}: grasp at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m, "
+            f"candidate {self.candidate.name!r}, approach {self.approach_distance_used * 1e3:.0f} mm",
+            "segments: " + ", ".join(f"{s.name} {s.t_end - s.t_start:.2f} s" for s in self.segments)
+            + f"  (total {self.duration:.2f} s)",
+            "gripper: " + ", ".join(f"{e.action} to {e.width * 1e3:.0f} mm at {e.t:.2f} s" for e in self.gripper),
+        ]
+        others = [c for c in self.candidates if c.status not in ("chosen",)]
+        if others:
+            lines.append("other candidates: " + "; ".join(f"{c.name}: {c.status}"
+                                                          + (f" ({c.reason})" if c.reason else "")
+                                                          for c in others))
+        lines.append(f"planning time {self.timing_ms.get('total', float('nan')):.1f} ms ("
+                     + ", ".join(f"{k} {v:.1f}" for k, v in self.timing_ms.items() if k != "total") + ")")
+        return "\n".join(lines)
+
+
+class _Clock:
+    """Accumulates wall time per stage (ms)."""
+
+    def __init__(self):
+        self.ms: dict[str, float] = {}
+        self._t0 = time.perf_counter()
+
+    def add(self, stage: str, t_start: float) -> None:
+        self.ms[stage] = self.ms.get(stage, 0.0) + (time.perf_counter() - t_start) * 1e3
+
+    def total(self) -> None:
+        self.ms["total"] = (time.perf_counter() - self._t0) * 1e3
+
+
+class PickPlanner:
+    """Reusable planner for one robot and config: keeps the IK solver and collision checker
+    (scene objects can be added to ``planner.collision``) between calls."""
+
+    def __init__(self, robot: Robot | str, config: PlanConfig | None = None):
+        self.robot = load_robot(robot)
+        self.config = (config or PlanConfig()).validate()
+        c = self.config
+        self.ik = IKSolver(self.robot)
+        self.collision = CollisionChecker(
+            self.robot, margin=c.collision_margin, self_margin=c.self_collision_margin,
+            ground_z=c.ground_z, finger_soil_depth=c.finger_soil_depth) if c.check_collisions else None
+        lim = self.robot.limits
+        self.timing_limits = lim.scaled(c.velocity_scaling, c.acceleration_scaling)
+
+    # --- helpers ---------------------------------------------------------------------------------
+    def _cost(self, q_from: np.ndarray, q_to: np.ndarray) -> float:
+        """Lower bound of the transfer time (s): the slowest joint at full speed."""
+        return float(np.max(np.abs(q_to - q_from) / self.timing_limits.qd_max))
+
+    def _collision_free(self, qs: np.ndarray, what: str) -> None:
+        if self.collision is None:
+            return
+        hit = self.collision.first_collision(qs)
+        if hit is not None:
+            k, contacts = hit
+            worst = contacts[0] if contacts else "margin"
+            raise CollisionError(f"{what} collides at waypoint {k}/{len(qs) - 1}: {worst}")
+
+    def _transfer(self, q_start: np.ndarray, q_pre: np.ndarray) -> np.ndarray:
+        """Joint-space transfer waypoints: straight, or via home if the straight one collides."""
+        step = self.config.transfer_check_step
+        try:
+            self._collision_free(interpolate_joint_path(q_start, q_pre, step), "transfer")
+            return np.array([q_start, q_pre])
+        except CollisionError as direct:
+            if not self.config.transfer_via_home:
+                raise
+            home = self.robot.q_home
+            try:
+                self._collision_free(interpolate_joint_path(q_start, home, step), "transfer to home")
+                self._collision_free(interpolate_joint_path(home, q_pre, step), "transfer from home")
+            except CollisionError:
+                raise direct from None
+            return np.array([q_start, home, q_pre])
+
+    def _candidate_ik(self, cand: GraspCandidate, q_start: np.ndarray, seeds) -> tuple[float, np.ndarray, float]:
+        """Pre-grasp IK at the longest feasible approach distance: (distance, q_pre, cost)."""
+        c = self.config
+        last: PlanningError | None = None
+        for d in approach_distances(c.approach_distance, c.min_approach_distance, c.approach_distance_steps):
+            poses = pick_poses(cand, d, c.lift_height)
+            try:
+                res = self.ik.solve_many(poses.pregrasp, seeds, posture=q_start, what="pre-grasp")
+            except UnreachableError as exc:
+                last = exc
+                continue
+            if self.collision is not None and self.collision.in_collision(res.q):
+                contacts = self.collision.contacts(res.q)
+                last = CollisionError(f"pre-grasp in collision: {contacts[0] if contacts else 'margin'}")
+                continue
+            return d, res.q, self._cost(q_start, res.q)
+        assert last is not None
+        raise last
+
+    def _complete(self, cand: GraspCandidate, d: float, q_pre: np.ndarray, q_start: np.ndarray,
+                  clock: _Clock):
+        """Lines, collisions and timing for one candidate at approach distance ``d``."""
+        c = self.config
+        poses = pick_poses(cand, d, c.lift_height, c.retreat)
+        t = time.perf_counter()
+        lines: dict[str, CartesianPath] = {}
+        kw = dict(step=c.cartesian_step, max_joint_step=c.max_joint_step, line_tolerance=c.line_tolerance)
+        lines["approach"] = cartesian_line(self.ik, q_pre, poses.pregrasp, poses.grasp, what="approach", **kw)
+        q_grasp = lines["approach"].q[-1]
+        lines["lift"] = cartesian_line(self.ik, q_grasp, poses.grasp, poses.lift, what="lift", **kw)
+        if poses.retreat is not None:
+            lines["retreat"] = cartesian_line(self.ik, lines["lift"].q[-1], poses.lift, poses.retreat,
+                                              what="retreat", **kw)
+        clock.add("cartesian", t)
+
+        t = time.perf_counter()
+        for name, line in lines.items():
+            self._collision_free(line.q, name)
+        transfer = self._transfer(q_start, q_pre)
+        clock.add("collision", t)
+
+        from .timing import time_path
+        from .trajectory import GripperEvent, Trajectory, hold
+
+        t = time.perf_counter()
+        lim, gp, sf = self.timing_limits, c.timing_gridpoints, c.timing_safety
+        pieces = [("transfer", time_path(transfer, lim, gridpoints=gp, safety=sf))]
+        for name in ("approach", "lift", "retreat"):
+            if name not in lines:
+                if name == "lift":
+                    pieces.append(("grasp", hold(q_grasp, self._close_duration())))
+                continue
+            line = lines[name]
+            pieces.append((name, time_path(line.q, lim, path_points=line.points,
+                                           path_speed_max=c.cartesian_speed, gridpoints=gp, safety=sf)))
+            if name == "approach":
+                pieces.append(("grasp", hold(q_grasp, self._close_duration())))
+        traj = Trajectory.from_pieces(pieces)
+        clock.add("timing", t)
+        seg = {s.name: s for s in traj.segments}
+        events = [GripperEvent(0.0, "open", self._open_width()),
+                  GripperEvent(seg["grasp"].t_start, "close", self._grip_width())]
+        waypoints = {"transfer": transfer, **{k: v.q for k, v in lines.items()}}
+        return traj, events, poses, waypoints
+
+    def _open_width(self) -> float:
+        g = self.robot.gripper
+        if self._grasp.width is None:
+            return g.max_opening
+        return min(g.max_opening, self._grasp.width + self.config.gripper_open_margin)
+
+    def _grip_width(self) -> float:
+        if self.config.grip_width is not None:
+            return float(self.config.grip_width)
+        if self._grasp.width is None:
+            return 0.0
+        return max(0.0, self._grasp.width - self.config.grip_squeeze)
+
+    def _close_duration(self) -> float:
+        if self.config.gripper_close_duration is not None:
+            return float(self.config.gripper_close_duration)
+        return max(0.1, self.robot.gripper.close_duration(self._open_width(), self._grip_width()))
+
+    # --- main ------------------------------------------------------------------------------------
+    def plan(self, grasp: Grasp, q_start=None) -> PickPlan:
+        """Plan a pick of ``grasp`` (base frame) from ``q_start`` (default: home).
+
+        Raises StartStateError, InputError, NoFeasibleCandidateError (with every candidate's
+        reason; an UnreachableError), ValidationError (never expected: a bug guard).
+        """
+        clock = _Clock()
+        robot, c = self.robot, self.config
+        if not isinstance(grasp, Grasp):
+            raise InputError(f"plan_pick needs a sp_motion.Grasp, got {type(grasp).__name__}")
+        if grasp.frame != "base":
+            raise InputError("the grasp must be in the robot base frame (grasp.frame == 'base')")
+        if grasp.width is not None and grasp.width > robot.gripper.max_opening:
+            raise InputError(f"object width {grasp.width * 1e3:.0f} mm exceeds the {robot.name} gripper's "
+                             f"max opening {robot.gripper.max_opening * 1e3:.0f} mm")
+        self._grasp = grasp
+        q_start = validate_start(robot, robot.q_home if q_start is None else q_start)
+        if self.collision is not None and self.collision.in_collision(q_start):
+            contacts = self.collision.contacts(q_start)
+            raise StartStateError(f"start configuration is in collision: "
+                                  f"{contacts[0] if contacts else 'within margin'}")
+
+        t = time.perf_counter()
+        cands = grasp_candidates(
+            grasp, approach_mode=c.approach_mode, approach_vector=c.approach_vector,
+            approach_tilt=math.radians(c.approach_tilt_deg), symmetric=c.symmetric,
+            tilt_offsets=[math.radians(a) for a in c.tilt_offsets_deg],
+            yaw_offsets=[math.radians(a) for a in c.yaw_offsets_deg])
+        outcomes = {id(k): CandidateOutcome(k, "not evaluated", "an earlier tier succeeded") for k in cands}
+        seeds = seeds_for(robot, q_start, n_random=c.ik_random_seeds, rng=0)
+        clock.add("candidates", t)
+
+        for tier in sorted({k.tier for k in cands}):
+            t = time.perf_counter()
+            ranked = []
+            for k in (k for k in cands if k.tier == tier):
+                o = outcomes[id(k)]
+                try:
+                    d, q_pre, cost = self._candidate_ik(k, q_start, seeds)
+                except PlanningError as exc:
+                    o.status, o.reason = "failed", str(exc)
+                    o.residual = getattr(exc, "residual", None)
+                    continue
+                o.status, o.reason, o.cost, o.approach_distance = "feasible", "", cost, d
+                ranked.append((cost, k, d, q_pre))
+            clock.add("ik", t)
+            ranked.sort(key=lambda r: r[0])
+            for i, (cost, k, d, q_pre) in enumerate(ranked):
+                o = outcomes[id(k)]
+                try:
+                    traj, events, poses, waypoints = self._complete(k, d, q_pre, q_start, clock)
+                except (CartesianPathError, CollisionError, TimingError) as exc:
+                    o.status, o.reason = "failed", str(exc)
+                    continue
+                t = time.perf_counter()
+                from .validate import validate_trajectory
+
+                report = validate_trajectory(traj, robot.limits, dt=c.dt)
+                clock.add("validation", t)
+                o.status, o.reason = "chosen", ("lowest joint-space cost" if i == 0 else
+                                                "best remaining after better-ranked candidates failed")
+                for _, other, _, _ in ranked[i + 1:]:
+                    outcomes[id(other)].reason = f"higher joint-space cost than {k.name}"
+                clock.total()
+                return PickPlan(robot, grasp, traj, list(traj.segments), events, k,
+                                [outcomes[id(x)] for x in cands], poses.as_dict(), dict(clock.ms), d,
+                                c, q_start, waypoints, report)
+        reasons = {o.name: o.reason for o in (outcomes[id(x)] for x in cands) if o.status == "failed"}
+        p = grasp.point
+        residuals = [o.residual for o in outcomes.values() if o.residual is not None]
+        best = min(residuals, key=lambda r: r[0]) if residuals else None
+        raise NoFeasibleCandidateError(
+            f"no feasible pick for the grasp at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m with {robot.name}: "
+            + "; ".join(f"{n}: {r}" for n, r in reasons.items()), reasons=reasons, residual=best)
+
+
+_PLANNERS: dict[tuple, PickPlanner] = {}
+
+
+def plan_pick(robot: Robot | str, grasp: Grasp, q_start=None, config: PlanConfig | None = None) -> PickPlan:
+    """Plan a validated, timed pick of ``grasp`` with ``robot`` from ``q_start`` (default home).
+
+    Reuses a cached :class:`PickPlanner` per (robot, config). See :class:`PickPlanner.plan`.
+    """
+    robot = load_robot(robot)
+    config = PlanConfig() if config is None else config
+    key = (id(robot), repr(config.to_dict()))
+    planner = _PLANNERS.get(key)
+    if planner is None or planner.robot is not robot:
+        if len(_PLANNERS) > 16:
+            _PLANNERS.clear()
+        planner = _PLANNERS[key] = PickPlanner(robot, config)
+    return planner.plan(grasp, q_start)

@@ -1,0 +1,202 @@
+"""Grasp -> end-effector SE(3) targets: grasp candidates, pre-grasp, lift and retreat poses.
+
+All poses are ``world_T_tcp`` (world = robot base) with the tool convention
+z = approach direction, y = finger closing direction, x = y × z.
+
+For an object axis u and an approach direction a, the closing axis is y = (a × u)/|a × u|: it
+is perpendicular to both, so the fingers close across the object. The axis' 180° symmetry gives
+a second candidate, the frame turned by π about the approach (y → −y). Tilt offsets turn the
+whole frame about the object axis (the approach leans sideways, y stays ⟂ u); yaw offsets turn it
+about the approach (y leaves ⟂ u by that angle: an explicit relaxation, off by default).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from .errors import InputError
+from .grasp import Grasp
+
+WORLD_DOWN = np.array([0.0, 0.0, -1.0])
+APPROACH_MODES = ("top_down", "camera_ray", "vector")
+
+
+def _unit(v, what: str) -> np.ndarray:
+    v = np.asarray(v, dtype=float).reshape(3)
+    n = float(np.linalg.norm(v))
+    if not np.isfinite(n) or n < 1e-9:
+        raise InputError(f"{what} must be a finite non-zero vector, got {v.tolist()}")
+    return v / n
+
+
+def _rot(axis: np.ndarray, angle: float) -> np.ndarray:
+    return pin.AngleAxis(float(angle), np.asarray(axis, dtype=float)).matrix()
+
+
+def approach_direction(grasp: Grasp, mode: str = "top_down", vector=None, tilt: float = 0.0) -> np.ndarray:
+    """Unit approach direction (tool z) in the base frame.
+
+    ``top_down``: world −z. ``camera_ray``: from ``grasp.camera_origin`` through the grasp point.
+    ``vector``: the given ``vector``. ``tilt`` (rad) then leans it about the object axis.
+    """
+    if grasp.frame != "base":
+        raise InputError("the planner needs a grasp in the robot base frame (grasp.frame == 'base')")
+    if mode == "top_down":
+        a = WORLD_DOWN.copy()
+    elif mode == "camera_ray":
+        if grasp.camera_origin is None:
+            raise InputError("approach mode 'camera_ray' needs grasp.camera_origin")
+        a = _unit(grasp.point - grasp.camera_origin, "camera ray (grasp point − camera origin)")
+    elif mode == "vector":
+        if vector is None:
+            raise InputError("approach mode 'vector' needs an approach vector")
+        a = _unit(vector, "approach vector")
+    else:
+        raise InputError(f"unknown approach mode {mode!r}; use one of {', '.join(APPROACH_MODES)}")
+    if tilt:
+        a = _rot(_tilt_axis(grasp.axis, a), tilt) @ a
+    return a
+
+
+def _tilt_axis(u: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """The hinge of a tilt: the object axis (so the closing axis stays ⟂ to it); if the axis is
+    parallel to the approach, any axis ⟂ to the approach."""
+    if np.linalg.norm(np.cross(u, a)) > 1e-6:
+        return u / np.linalg.norm(u)
+    h = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+    return h / np.linalg.norm(h)
+
+
+def grasp_frame(point, axis, approach) -> pin.SE3:
+    """``world_T_tcp`` at ``point`` with tool z = ``approach`` and tool y ⟂ ``axis`` and z.
+
+    If the object axis is (nearly) parallel to the approach, any closing direction is ⟂ to it;
+    world x/y then fixes the choice.
+    """
+    z = _unit(approach, "approach direction")
+    u = _unit(axis, "object axis")
+    y = np.cross(z, u)
+    if np.linalg.norm(y) < 1e-6:
+        y = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
+    y /= np.linalg.norm(y)
+    x = np.cross(y, z)
+    return pin.SE3(np.column_stack([x, y, z]), np.asarray(point, dtype=float).reshape(3))
+
+
+@dataclass(frozen=True)
+class GraspCandidate:
+    """One way to take the grasp: ``pose`` = ``world_T_tcp`` at the grasp point.
+
+    ``flip``: turned by π about the approach (axis symmetry). ``tilt`` / ``yaw``: offsets in rad
+    about the object axis / the approach. ``tier``: candidates of a lower tier are preferred; the
+    planner only evaluates a tier if every candidate of the tiers before it failed.
+    """
+
+    name: str
+    pose: pin.SE3
+    flip: bool = False
+    tilt: float = 0.0
+    yaw: float = 0.0
+    tier: int = 0
+
+    @property
+    def approach(self) -> np.ndarray:
+        """Unit approach direction (tool z) in the base frame."""
+        return self.pose.rotation[:, 2].copy()
+
+    @property
+    def closing(self) -> np.ndarray:
+        """Unit finger closing direction (tool y) in the base frame."""
+        return self.pose.rotation[:, 1].copy()
+
+
+def grasp_candidates(grasp: Grasp, *, approach_mode: str = "top_down", approach_vector=None,
+                     approach_tilt: float = 0.0, tilt_offsets=(), yaw_offsets=(),
+                     symmetric: bool = True) -> list[GraspCandidate]:
+    """Candidate grasp poses: {nominal, flipped} × offsets, tier 0 = no offset.
+
+    Angles in rad. ``tilt_offsets`` / ``yaw_offsets`` are extra angles (non-zero ones form tier 1,
+    tilt first, then tier 2 for yaw); 0 is always included.
+    """
+    a0 = approach_direction(grasp, approach_mode, approach_vector, approach_tilt)
+    base = grasp_frame(grasp.point, grasp.axis, a0)
+    hinge = _tilt_axis(grasp.axis, a0)
+    offsets = [(0.0, 0.0, 0)]
+    offsets += [(float(t), 0.0, 1) for t in tilt_offsets if abs(float(t)) > 1e-12]
+    offsets += [(0.0, float(y), 2) for y in yaw_offsets if abs(float(y)) > 1e-12]
+    out: list[GraspCandidate] = []
+    for tilt, yaw, tier in offsets:
+        for flip in ((False, True) if symmetric else (False,)):
+            R = base.rotation
+            if tilt:
+                R = _rot(hinge, tilt) @ R
+            turn = yaw + (math.pi if flip else 0.0)
+            if turn:
+                R = R @ _rot([0.0, 0.0, 1.0], turn)  # about the tool's own z (approach)
+            name = ("flip" if flip else "nominal")
+            if tilt:
+                name += f"_tilt{math.degrees(tilt):+.0f}"
+            if yaw:
+                name += f"_yaw{math.degrees(yaw):+.0f}"
+            out.append(GraspCandidate(name, pin.SE3(R, grasp.point.copy()), flip, tilt, yaw, tier))
+    return out
+
+
+def pregrasp_pose(grasp_pose: pin.SE3, distance: float) -> pin.SE3:
+    """Pose ``distance`` metres back along the approach (−tool z) from the grasp."""
+    return pin.SE3(grasp_pose.rotation, grasp_pose.translation - float(distance) * grasp_pose.rotation[:, 2])
+
+
+def lift_pose(grasp_pose: pin.SE3, height: float) -> pin.SE3:
+    """The grasp pose raised by ``height`` metres along world +z (orientation kept)."""
+    return pin.SE3(grasp_pose.rotation, grasp_pose.translation + np.array([0.0, 0.0, float(height)]))
+
+
+def retreat_pose(pose: pin.SE3, offset) -> pin.SE3:
+    """``pose`` moved by the world-frame ``offset`` (m), orientation kept."""
+    off = np.asarray(offset, dtype=float).reshape(3)
+    if not np.all(np.isfinite(off)):
+        raise InputError(f"retreat offset must be finite, got {off.tolist()}")
+    return pin.SE3(pose.rotation, pose.translation + off)
+
+
+def approach_distances(distance: float, min_distance: float, steps: int = 3) -> list[float]:
+    """Distances to try, longest first: ``distance`` down to ``min_distance`` (MTC MoveRelative-like)."""
+    distance, min_distance = float(distance), float(min_distance)
+    if not (math.isfinite(distance) and distance > 0):
+        raise InputError(f"approach distance must be a positive number of metres, got {distance}")
+    if not (math.isfinite(min_distance) and 0 < min_distance <= distance):
+        raise InputError(f"min approach distance must be in (0, approach distance], got {min_distance}")
+    if min_distance == distance or steps <= 1:
+        return [distance]
+    return [float(d) for d in np.linspace(distance, min_distance, steps)]
+
+
+@dataclass(frozen=True)
+class PickPoses:
+    """The key TCP poses of one pick (``world_T_tcp``)."""
+
+    pregrasp: pin.SE3
+    grasp: pin.SE3
+    lift: pin.SE3
+    retreat: pin.SE3 | None = None
+    extra: dict = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, pin.SE3]:
+        d = {"pregrasp": self.pregrasp, "grasp": self.grasp, "lift": self.lift}
+        if self.retreat is not None:
+            d["retreat"] = self.retreat
+        return d
+
+
+def pick_poses(candidate: GraspCandidate, approach_distance: float, lift_height: float,
+               retreat=None) -> PickPoses:
+    """Pre-grasp / grasp / lift (/ retreat = lift + ``retreat`` world offset) for a candidate."""
+    g = candidate.pose
+    lift = lift_pose(g, lift_height)
+    return PickPoses(pregrasp_pose(g, approach_distance), g, lift,
+                     None if retreat is None else retreat_pose(lift, retreat))
