@@ -1,0 +1,207 @@
+"""Pinhole camera with optional Brown–Conrady distortion, depth scale and base-frame extrinsic.
+
+Optical frame: z forward, x right, y down. Pixel (u, v) = (column, row), no half-pixel offset:
+pixel (cx, cy) looks along the optical axis. Depth is z-depth along the optical axis (as a
+RealSense writes it), not the range along the ray.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pinocchio as pin
+import yaml
+
+from sp_motion.errors import CameraError
+
+_KEYS = ("width", "height", "fx", "fy", "cx", "cy", "depth_scale", "distortion", "T_base_camera")
+
+
+def _as_se3(value: Any) -> pin.SE3:
+    """pin.SE3 from a pin.SE3 or a 4×4 (nested list / array); CameraError when not a rigid motion."""
+    if isinstance(value, pin.SE3):
+        return pin.SE3(value)
+    try:
+        T = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise CameraError(f"T_base_camera must be a 4x4 matrix, got {value!r}") from exc
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise CameraError(f"T_base_camera must be a finite 4x4 matrix, got shape {T.shape}")
+    R = T[:3, :3]
+    if (not np.allclose(T[3], [0, 0, 0, 1], atol=1e-9)
+            or not np.allclose(R @ R.T, np.eye(3), atol=1e-5) or np.linalg.det(R) < 0):
+        raise CameraError("T_base_camera is not a rigid transform (rotation must be orthonormal "
+                          "with det +1, last row 0 0 0 1)")
+    # Re-orthonormalize so that a YAML with 6-digit numbers gives an exact rotation.
+    u, _, vt = np.linalg.svd(R)
+    return pin.SE3(u @ vt, T[:3, 3].copy())
+
+
+@dataclass
+class Camera:
+    """Intrinsics (pixels), distortion, depth scale (metres per raw depth unit) and extrinsic.
+
+    ``T_base_camera`` maps camera-frame points to the robot base frame: p_base = T * p_camera.
+    ``distortion`` is OpenCV's [k1, k2, p1, p2, k3] (None = ideal pinhole).
+    """
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+    distortion: np.ndarray | None = None
+    depth_scale: float = 0.001
+    T_base_camera: pin.SE3 = field(default_factory=pin.SE3.Identity)
+
+    def __post_init__(self) -> None:
+        for name in ("fx", "fy", "cx", "cy", "depth_scale"):
+            try:
+                v = float(getattr(self, name))
+            except (TypeError, ValueError) as exc:
+                raise CameraError(f"camera {name} must be a number, got {getattr(self, name)!r}") from exc
+            if not np.isfinite(v):
+                raise CameraError(f"camera {name} must be finite, got {v}")
+            setattr(self, name, v)
+        if self.fx <= 0 or self.fy <= 0:
+            raise CameraError(f"camera focal lengths must be positive, got fx={self.fx}, fy={self.fy}")
+        if self.depth_scale <= 0:
+            raise CameraError(f"camera depth_scale must be positive (metres per unit), got {self.depth_scale}")
+        for name in ("width", "height"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not float(v).is_integer() or int(v) <= 0:
+                raise CameraError(f"camera {name} must be a positive integer, got {v!r}")
+            setattr(self, name, int(v))
+        if self.distortion is not None:
+            try:
+                d = np.asarray(self.distortion, dtype=float).reshape(-1)
+            except (TypeError, ValueError) as exc:
+                raise CameraError(f"camera distortion must be [k1, k2, p1, p2, k3], got {self.distortion!r}") from exc
+            if d.size != 5 or not np.all(np.isfinite(d)):
+                raise CameraError(f"camera distortion must be 5 finite numbers [k1, k2, p1, p2, k3], got {d.tolist()}")
+            self.distortion = None if not np.any(d) else d
+        self.T_base_camera = _as_se3(self.T_base_camera)
+
+    # --- construction / files ------------------------------------------------------------
+    @classmethod
+    def d435i_default(cls) -> "Camera":
+        """D435i-like 640×480 colour camera, mast-mounted 0.7 m above the bed at (0.5, 0), looking down.
+
+        Optical z points to world −z; image right is world −y and image up is world +x, so the
+        robot (at the base origin) is below the bottom edge of the image.
+        """
+        R = np.array([[0.0, -1.0, 0.0],
+                      [-1.0, 0.0, 0.0],
+                      [0.0, 0.0, -1.0]])
+        return cls(fx=615.0, fy=615.0, cx=320.0, cy=240.0, width=640, height=480,
+                   depth_scale=0.001, T_base_camera=pin.SE3(R, np.array([0.5, 0.0, 0.7])))
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "Camera":
+        """Camera from the YAML keys (width, height, fx, fy, cx, cy, depth_scale, distortion, T_base_camera)."""
+        if not isinstance(d, dict):
+            raise CameraError(f"camera description must be a mapping, got {type(d).__name__}")
+        missing = [k for k in ("width", "height", "fx", "fy", "cx", "cy") if k not in d]
+        if missing:
+            raise CameraError(f"camera description lacks {', '.join(missing)}")
+        unknown = sorted(set(d) - set(_KEYS))
+        if unknown:
+            raise CameraError(f"camera description has unknown keys {unknown}; allowed: {list(_KEYS)}")
+        T = d.get("T_base_camera")
+        return cls(fx=d["fx"], fy=d["fy"], cx=d["cx"], cy=d["cy"], width=d["width"], height=d["height"],
+                   distortion=d.get("distortion"), depth_scale=d.get("depth_scale", 0.001),
+                   T_base_camera=pin.SE3.Identity() if T is None else T)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The YAML keys as plain Python values (distortion omitted when there is none)."""
+        d: dict[str, Any] = {"width": self.width, "height": self.height, "fx": self.fx, "fy": self.fy,
+                             "cx": self.cx, "cy": self.cy, "depth_scale": self.depth_scale}
+        if self.distortion is not None:
+            d["distortion"] = [float(x) for x in self.distortion]
+        d["T_base_camera"] = [[float(x) for x in row] for row in self.T_base_camera.homogeneous]
+        return d
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> "Camera":
+        """Load a camera YAML; CameraError names the file and what is wrong."""
+        path = Path(path)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise CameraError(f"cannot read camera file '{path}': {exc.strerror or exc}") from exc
+        try:
+            d = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise CameraError(f"camera file '{path}' is not valid YAML: {str(exc).splitlines()[0]}") from exc
+        try:
+            return cls.from_dict(d)
+        except CameraError as exc:
+            raise CameraError(f"camera file '{path}': {exc}") from exc
+
+    def to_yaml(self, path: str | Path) -> None:
+        """Write the camera YAML (T_base_camera as a 4×4 nested list)."""
+        Path(path).write_text(yaml.safe_dump(self.to_dict(), sort_keys=False, default_flow_style=None))
+
+    # --- geometry ------------------------------------------------------------------------
+    @property
+    def K(self) -> np.ndarray:
+        """3×3 intrinsic matrix."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def origin_base(self) -> np.ndarray:
+        """Camera centre in the base frame (metres)."""
+        return np.array(self.T_base_camera.translation, dtype=float)
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        """Camera-frame points (…×3, metres, z > 0) → pixels (…×2), distortion applied."""
+        p = np.asarray(points, dtype=float)
+        flat = p.reshape(-1, 3)
+        if self.distortion is None:
+            z = flat[:, 2]
+            uv = np.stack([self.fx * flat[:, 0] / z + self.cx, self.fy * flat[:, 1] / z + self.cy], axis=1)
+        else:
+            uv, _ = cv2.projectPoints(flat.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.K, self.distortion)
+            uv = uv.reshape(-1, 2)
+        return uv.reshape(p.shape[:-1] + (2,))
+
+    def normalized(self, uv: np.ndarray) -> np.ndarray:
+        """Pixels (…×2) → undistorted normalized image coordinates (x/z, y/z), …×2."""
+        q = np.asarray(uv, dtype=float)
+        flat = q.reshape(-1, 2)
+        if self.distortion is None:
+            xy = np.stack([(flat[:, 0] - self.cx) / self.fx, (flat[:, 1] - self.cy) / self.fy], axis=1)
+        else:
+            # Iterative undistortion with a tight criterion: the default (5 iterations) leaves ~4e-3 px
+            # at the corners of a strongly distorted lens; this round-trips to 1e-10 px.
+            xy = cv2.undistortPointsIter(flat.reshape(-1, 1, 2), self.K, self.distortion, None, None,
+                                         (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10))
+            xy = xy.reshape(-1, 2)
+        return xy.reshape(q.shape[:-1] + (2,))
+
+    def deproject(self, uv: np.ndarray, depth: np.ndarray | float) -> np.ndarray:
+        """Pixels (…×2) and z-depths (…, metres) → camera-frame points (…×3)."""
+        xy = self.normalized(uv)
+        z = np.broadcast_to(np.asarray(depth, dtype=float), xy.shape[:-1])
+        return np.concatenate([xy * z[..., None], z[..., None]], axis=-1)
+
+    def to_base(self, points_camera: np.ndarray) -> np.ndarray:
+        """Camera-frame points (…×3) → base frame."""
+        p = np.asarray(points_camera, dtype=float)
+        R, t = self.T_base_camera.rotation, self.T_base_camera.translation
+        return p @ R.T + t
+
+    def dir_to_base(self, vectors_camera: np.ndarray) -> np.ndarray:
+        """Camera-frame directions (…×3) → base frame (rotation only)."""
+        return np.asarray(vectors_camera, dtype=float) @ self.T_base_camera.rotation.T
+
+    def check_image(self, shape: tuple[int, ...], what: str) -> None:
+        """CameraError unless an image of ``shape`` (H, W[, C]) matches width × height."""
+        h, w = int(shape[0]), int(shape[1])
+        if (w, h) != (self.width, self.height):
+            raise CameraError(f"{what} is {w}x{h} but the camera is {self.width}x{self.height}")

@@ -1,0 +1,79 @@
+"""`sp-motion detect`: grasps from an RGB-D image pair and a camera YAML, written as JSON."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from sp_motion.errors import ImageError
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--rgb", required=True, type=Path, help="colour image (PNG/JPEG)")
+    p.add_argument("--depth", required=True, type=Path,
+                   help="aligned depth: 16-bit PNG (units of the camera's depth_scale) or .npy metres")
+    p.add_argument("--camera", required=True, type=Path, help="camera YAML (perception.Camera)")
+    p.add_argument("--mask", type=Path, help="binary/probability mask PNG (default: the segmentation model)")
+    p.add_argument("--instances", type=Path, help="instance label PNG (uint16 ids) instead of --mask")
+    p.add_argument("--method", choices=("centroid", "nearest-contour", "auto"), default="centroid",
+                   help="grasp pixel: moments centroid (seed 000), contour point nearest the centroid "
+                        "(seed 001), or auto (centroid unless it falls off the tuber)")
+    p.add_argument("--axis", choices=("pca", "hough"), default="pca",
+                   help="main axis: PCA (seed 000) or Canny + Hough longest line (seed 001)")
+    p.add_argument("--threshold", type=float, default=0.5, help="mask threshold in [0, 1] (default 0.5)")
+    p.add_argument("--min-area", type=int, default=200, help="drop instances under this many pixels")
+    p.add_argument("--out", required=True, type=Path, help="output grasps.json")
+
+
+def read_image(path: Path, what: str, flags: int) -> np.ndarray:
+    """cv2.imread with one clear ImageError when the file is missing or not an image."""
+    import cv2
+
+    if not path.is_file():
+        raise ImageError(f"{what} file not found: {path}")
+    img = cv2.imread(str(path), flags)
+    if img is None:
+        raise ImageError(f"cannot read {what} image '{path}' (not an image OpenCV can decode)")
+    return img
+
+
+def read_depth(path: Path) -> np.ndarray:
+    """Depth from a 16-bit PNG (raw units) or a .npy (float metres or integer raw units)."""
+    import cv2
+
+    if path.suffix.lower() == ".npy":
+        if not path.is_file():
+            raise ImageError(f"depth file not found: {path}")
+        try:
+            d = np.load(path, allow_pickle=False)
+        except (OSError, ValueError) as exc:
+            raise ImageError(f"cannot read depth '{path}': {exc}") from exc
+    else:
+        d = read_image(path, "depth", cv2.IMREAD_UNCHANGED)
+    if d.ndim != 2:
+        raise ImageError(f"depth '{path}' must be single-channel, got shape {d.shape}")
+    if d.dtype == np.uint8:
+        raise ImageError(f"depth '{path}' is 8-bit; expected a 16-bit PNG or a float .npy")
+    return d
+
+
+def run(args: argparse.Namespace) -> int:
+    import cv2
+
+    from perception.camera import Camera
+    from perception.detect import DetectConfig, detect
+
+    camera = Camera.from_yaml(args.camera)
+    rgb = cv2.cvtColor(read_image(args.rgb, "RGB", cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    depth = read_depth(args.depth)
+    mask = None if args.mask is None else read_image(args.mask, "mask", cv2.IMREAD_GRAYSCALE)
+    inst = None if args.instances is None else read_image(args.instances, "instance", cv2.IMREAD_UNCHANGED)
+    cfg = DetectConfig(threshold=args.threshold, min_area=args.min_area)
+    result = detect(rgb, depth, camera, mask, method=args.method, axis=args.axis, instances=inst,
+                    config=cfg)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    result.write_json(args.out)
+    print(f"{len(result.detections)} grasp(s), {len(result.rejected)} rejected -> {args.out}")
+    return 0

@@ -1,0 +1,165 @@
+"""Depth → 3D: surface point at a pixel, 3D principal axis, metric length/width (camera frame).
+
+Depth is z-depth in metres along the optical axis, NaN where the sensor gave nothing.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from sp_motion.errors import ImageError
+
+from .camera import Camera
+from .geometry import Instance2D
+
+
+def depth_to_metres(depth: np.ndarray, camera: Camera) -> np.ndarray:
+    """Raw depth (H×W) → float32 metres with holes (0, negative, NaN, inf) as NaN.
+
+    Integer images (16-bit PNG) are scaled by ``camera.depth_scale``; float images are taken as
+    metres already (a ``.npy`` float depth map).
+    """
+    d = np.asarray(depth)
+    if d.ndim == 3 and d.shape[2] == 1:
+        d = d[..., 0]
+    if d.ndim != 2:
+        raise ImageError(f"depth must be a single-channel H×W image, got shape {d.shape}")
+    if np.issubdtype(d.dtype, np.integer):
+        z = d.astype(np.float32) * np.float32(camera.depth_scale)
+    elif np.issubdtype(d.dtype, np.floating):
+        z = d.astype(np.float32, copy=True)
+    else:
+        raise ImageError(f"depth must be integer or float, got dtype {d.dtype}")
+    z[~(z > 0) | ~np.isfinite(z)] = np.nan
+    return z
+
+
+def _roi_depth(depth_m: np.ndarray, inst: Instance2D, erode: int) -> tuple[np.ndarray, np.ndarray]:
+    """(depth ROI, bool mask of labelled pixels with valid depth), eroded by ``erode`` px."""
+    x, y, w, h = inst.bbox
+    zr = depth_m[y:y + h, x:x + w]
+    m = inst.roi_raw
+    if erode > 0:
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * erode + 1, 2 * erode + 1))
+        eroded = cv2.erode(cv2.copyMakeBorder(m, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0), k)[1:-1, 1:-1]
+        # A thin tuber may vanish under erosion; then fall back to all its pixels.
+        if eroded.sum() >= max(10, 0.2 * m.sum()):
+            m = eroded
+    return zr, (m > 0) & np.isfinite(zr)
+
+
+def window_depth(depth_m: np.ndarray, inst: Instance2D, pixel: np.ndarray, half: int = 3,
+                 min_valid: int = 5, max_half: int = 24) -> tuple[float, int, int]:
+    """Median depth of the instance's valid pixels in a square window around ``pixel``.
+
+    The window grows (half-size ``half`` doubling up to ``max_half``) until it holds at least
+    ``min_valid`` valid depths. Returns (z metres or NaN, number of depths used, half-size used).
+    """
+    H, W = depth_m.shape
+    u, v = int(round(pixel[0])), int(round(pixel[1]))
+    x, y, w, h = inst.bbox
+    hs = half
+    while True:
+        c0, c1 = max(u - hs, x, 0), min(u + hs + 1, x + w, W)
+        r0, r1 = max(v - hs, y, 0), min(v + hs + 1, y + h, H)
+        if c0 < c1 and r0 < r1:
+            z = depth_m[r0:r1, c0:c1]
+            sel = (inst.roi_raw[r0 - y:r1 - y, c0 - x:c1 - x] > 0) & np.isfinite(z)
+            n = int(sel.sum())
+            if n >= min_valid:
+                return float(np.median(z[sel])), n, hs
+        if hs >= max_half:
+            return float("nan"), 0, hs
+        hs = min(2 * hs, max_half)
+
+
+def instance_points(depth_m: np.ndarray, camera: Camera, inst: Instance2D, erode: int = 2,
+                    max_points: int = 4000) -> np.ndarray:
+    """Camera-frame 3D points (N×3) of the instance's pixels with valid depth (eroded edges).
+
+    Edge pixels are dropped because depth there mixes tuber and soil (flying pixels);
+    the points are subsampled on a regular stride to at most ~``max_points``.
+    """
+    zr, sel = _roi_depth(depth_m, inst, erode)
+    rows, cols = np.nonzero(sel)
+    if rows.size > max_points:
+        step = int(np.ceil(rows.size / max_points))
+        rows, cols = rows[::step], cols[::step]
+    x, y, _, _ = inst.bbox
+    uv = np.stack([cols + x, rows + y], axis=1).astype(float)
+    return camera.deproject(uv, zr[rows, cols].astype(float))
+
+
+def valid_fraction(depth_m: np.ndarray, inst: Instance2D) -> float:
+    """Fraction of the instance's labelled pixels that have a depth."""
+    zr, sel = _roi_depth(depth_m, inst, 0)
+    return float(sel.sum() / max(int(inst.roi_raw.sum()), 1))
+
+
+def pca_axis_3d(points: np.ndarray, reference: np.ndarray | None = None,
+                gate_m: float | None = None) -> np.ndarray | None:
+    """Principal direction (unit, camera frame) of 3D points, or None if < 10 points.
+
+    With ``gate_m``, points farther than that from the median depth are dropped first (soil
+    pixels inside a noisy mask). The sign is chosen along ``reference`` when given.
+    """
+    P = np.asarray(points, dtype=float)
+    if gate_m is not None and len(P):
+        P = P[np.abs(P[:, 2] - np.median(P[:, 2])) <= gate_m]
+    if len(P) < 10:
+        return None
+    Q = P - P.mean(axis=0)
+    _, vecs = np.linalg.eigh(Q.T @ Q)
+    a = vecs[:, 2]
+    if reference is not None and float(a @ reference) < 0:
+        a = -a
+    return a / np.linalg.norm(a)
+
+
+def endpoint_axis_3d(depth_m: np.ndarray, camera: Camera, inst: Instance2D, pixel: np.ndarray,
+                     direction_px: np.ndarray, half_length_px: float, z_grasp: float) -> np.ndarray:
+    """3D axis from two deprojected points on the 2D axis line through ``pixel``.
+
+    The depths at the end points come from a least-squares line z(t) over the instance's valid
+    depths sampled along the 2D line (robust to holes and to ends lying off a bent mask); with
+    fewer than 10 samples the axis is taken parallel to the image plane at ``z_grasp``.
+    """
+    d = np.asarray(direction_px, dtype=float)
+    d = d / np.linalg.norm(d)
+    zr, sel = _roi_depth(depth_m, inst, 1)
+    x, y, w, h = inst.bbox
+    ts = np.arange(-half_length_px, half_length_px + 0.5, 0.5)
+    p = pixel[None, :] + ts[:, None] * d[None, :]
+    c = np.rint(p[:, 0]).astype(int) - x
+    r = np.rint(p[:, 1]).astype(int) - y
+    ok = (c >= 0) & (c < w) & (r >= 0) & (r < h)
+    ok[ok] = sel[r[ok], c[ok]]
+    e = 0.6 * half_length_px
+    if ok.sum() >= 10:
+        slope, icpt = np.polyfit(ts[ok], zr[r[ok], c[ok]].astype(float), 1)
+        z0, z1 = icpt - slope * e, icpt + slope * e
+    else:
+        z0 = z1 = z_grasp
+    P = camera.deproject(np.stack([pixel - e * d, pixel + e * d]), np.array([z0, z1]))
+    a = P[1] - P[0]
+    return a / np.linalg.norm(a)
+
+
+def metric_length(camera: Camera, a_px: np.ndarray, b_px: np.ndarray, z: float) -> float:
+    """Distance (m) between two pixels deprojected at the same depth ``z``."""
+    P = camera.deproject(np.stack([np.asarray(a_px, float), np.asarray(b_px, float)]), np.array([z, z]))
+    return float(np.linalg.norm(P[1] - P[0]))
+
+
+def metric_width(camera: Camera, a_px: np.ndarray, b_px: np.ndarray, z_top: float) -> float:
+    """Width (m) of a round cross-section whose silhouette edges are ``a_px``, ``b_px``.
+
+    The silhouette of a round tuber lies at its centre line, half a width deeper than the top
+    surface point seen at depth ``z_top``: solve w = |P(a, z_top + w/2) − P(b, z_top + w/2)|
+    by fixed-point iteration (converges in 2–3 steps, w/z ≪ 1).
+    """
+    w = metric_length(camera, a_px, b_px, z_top)
+    for _ in range(3):
+        w = metric_length(camera, a_px, b_px, z_top + w / 2)
+    return w

@@ -1,0 +1,286 @@
+"""RGB-D + camera (+ mask) → grasps: per tuber a 3D surface point, principal axis, width, class.
+
+Pipeline: mask (given, or the saliency model) → instances (geometry) → grasp pixel
+(moments centroid, seed 000; or contour point nearest the centroid, seed 001) → depth window
+median → deprojection → 3D axis → base frame → :class:`sp_motion.Grasp`.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sp_motion.errors import CheckpointError, ImageError, InputError
+from sp_motion.grasp import Grasp
+
+from .camera import Camera
+from .deproject import (depth_to_metres, endpoint_axis_3d, instance_points, metric_length,
+                        metric_width, pca_axis_3d, valid_fraction, window_depth)
+from .geometry import (Instance2D, SplitConfig, analyze_mask, cross_section, hough_axis,
+                       instances_from_labels, render_labels)
+from .shape import classify_shape
+
+METHODS = ("centroid", "nearest-contour", "auto")
+AXES = ("pca", "hough")
+
+
+@dataclass
+class DetectConfig:
+    """Settings of :func:`detect` (pixels unless named otherwise).
+
+    threshold: probability / 0–255 mask threshold (fraction of full scale).
+    min_area: instances smaller than this many pixels are dropped (clutter, specks).
+    centroid: "moments" (image moments) or "contour-mean" (seed 000 eqs. 6–7).
+    window_half: half-size of the depth window at the grasp pixel (grows until
+        ``min_valid_depth`` depths are found, up to ``max_window_half``).
+    erode_px: mask erosion before the 3D PCA (drops mixed tuber/soil depths at the outline).
+    axis3d: "pca" (PCA of the deprojected mask points) or "endpoints" (deprojected ends of
+        the 2D axis); axis="hough" always uses end points along the Hough direction.
+    hough_source: "mask" (Canny on the instance mask) or "image" (Canny on the grey image,
+        kept in a band around the instance outline).
+    border_penalty: score factor for tubers cut by the image border (their length is unknown,
+        their class is reported "unclassified").
+    """
+
+    threshold: float = 0.5
+    min_area: int = 200
+    split: SplitConfig = field(default_factory=SplitConfig)
+    centroid: str = "moments"
+    window_half: int = 3
+    min_valid_depth: int = 5
+    max_window_half: int = 24
+    erode_px: int = 2
+    axis3d: str = "pca"
+    hough_source: str = "mask"
+    border_penalty: float = 0.5
+
+
+@dataclass
+class Detection:
+    """One instance and what became of it; ``reason`` is None for an accepted grasp.
+
+    Camera-frame values are in the optical frame (metres); ``*_base`` in the robot base frame.
+    ``width_m`` is the tuber's maximum diameter W (Table 4), ``grasp_width_m`` the cross-section
+    AB through the grasp pixel (what the gripper closes on).
+    """
+
+    instance: Instance2D
+    pixel: np.ndarray
+    method: str
+    axis_px: np.ndarray | None = None
+    axis_method: str | None = None
+    point_camera: np.ndarray | None = None
+    axis_camera: np.ndarray | None = None
+    point_base: np.ndarray | None = None
+    axis_base: np.ndarray | None = None
+    section_px: tuple[np.ndarray, np.ndarray] | None = None
+    length_m: float | None = None
+    width_m: float | None = None
+    grasp_width_m: float | None = None
+    shape_class: str | None = None
+    depth_valid_fraction: float = 0.0
+    score: float = 0.0
+    grasp: Grasp | None = None
+    reason: str | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        """Entry of the ``grasps`` list (accepted) or of ``rejected``, as in the issue schema."""
+        px = [float(self.pixel[0]), float(self.pixel[1])]
+        if self.reason is not None:
+            return {"pixel": px, "reason": self.reason}
+        return {"pixel": px, "axis_px": [float(v) for v in self.axis_px],
+                "point_camera": self.point_camera.tolist(), "axis_camera": self.axis_camera.tolist(),
+                "point_base": self.point_base.tolist(), "axis_base": self.axis_base.tolist(),
+                "length_m": self.length_m, "width_m": self.width_m,
+                "shape_class": self.shape_class, "score": self.score}
+
+
+@dataclass
+class DetectionResult:
+    """Accepted detections (best score first), rejected ones (with reasons), and the frame size."""
+
+    detections: list[Detection]
+    rejected: list[Detection]
+    image_shape: tuple[int, int]
+    camera: Camera
+
+    @property
+    def grasps(self) -> list[Grasp]:
+        return [d.grasp for d in self.detections]
+
+    def labels(self) -> np.ndarray:
+        """uint16 instance image of every instance found (accepted and rejected)."""
+        return render_labels([d.instance for d in self.detections + self.rejected], self.image_shape)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"grasps": [d.to_json() for d in self.detections],
+                "rejected": [d.to_json() for d in self.rejected]}
+
+    def write_json(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+
+
+def _check_inputs(rgb, depth, camera, mask, instances):
+    if not isinstance(camera, Camera):
+        raise InputError(f"camera must be a perception.Camera, got {type(camera).__name__}")
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+        raise ImageError(f"RGB image must be H×W×3 uint8, got {rgb.dtype} {rgb.shape}")
+    depth = np.asarray(depth)
+    hw = rgb.shape[:2]
+    for name, img in (("depth", depth), ("mask", mask), ("instance image", instances)):
+        if img is not None and np.asarray(img).shape[:2] != hw:
+            s = np.asarray(img).shape
+            raise ImageError(f"{name} is {s[1]}x{s[0]} but the RGB image is {hw[1]}x{hw[0]}")
+    camera.check_image(rgb.shape, "RGB image")
+    if mask is not None and instances is not None:
+        raise InputError("give either a mask or an instance image, not both")
+    return rgb, depth
+
+
+def _segment(rgb: np.ndarray) -> np.ndarray:
+    """Saliency probability from the shipped model (perception.segment), imported lazily."""
+    try:
+        from .segment import predict_saliency
+
+        prob = predict_saliency(rgb)
+    except (ImportError, CheckpointError) as exc:
+        raise InputError("no mask given and no segmentation model available "
+                         f"({exc}); pass a mask (--mask)") from exc
+    prob = np.asarray(prob)
+    if prob.shape[:2] != rgb.shape[:2]:
+        raise ImageError(f"segmentation returned {prob.shape} for a {rgb.shape[:2]} image")
+    return prob
+
+
+def _grasp_pixel(inst: Instance2D, method: str, centroid: str) -> tuple[np.ndarray, str]:
+    c = inst.centroid if centroid == "moments" else inst.centroid_contour
+    if method == "nearest-contour" or (method == "auto" and not inst.contains(c)):
+        return inst.nearest_contour.astype(float), "nearest-contour"
+    return c.astype(float), "centroid"
+
+
+def _measure(det: Detection, depth_m: np.ndarray, camera: Camera, gray: np.ndarray | None,
+             axis: str, cfg: DetectConfig) -> None:
+    """Fill the 3D fields of an instance's detection, or set ``reason``."""
+    inst, pixel = det.instance, det.pixel
+    if det.method == "centroid" and not inst.contains(pixel):
+        det.reason = ("centroid lies outside the mask (bent tuber); "
+                      "use method 'nearest-contour' or 'auto'")
+        return
+    det.depth_valid_fraction = valid_fraction(depth_m, inst)
+    z, n, _ = window_depth(depth_m, inst, pixel, cfg.window_half, cfg.min_valid_depth,
+                           cfg.max_window_half)
+    if not np.isfinite(z):
+        det.reason = (f"no valid depth at the grasp pixel ({100 * det.depth_valid_fraction:.0f}% of "
+                      f"the object's pixels have depth)")
+        return
+    a2 = inst.axis
+    det.axis_method = "pca"
+    if axis == "hough":
+        h = hough_axis(inst, gray if cfg.hough_source == "image" else None)
+        if h is not None:
+            a2, det.axis_method = h, "hough"
+        else:
+            det.axis_method = "pca (no Hough line)"
+    det.axis_px = a2
+    D = camera.deproject(pixel, z)
+    det.point_camera = D
+
+    # Widths: round cross-section whose silhouette lies half a width below the top surface.
+    perp = np.array([-a2[1], a2[0]])
+    half_w = inst.width_px / 2
+    det.width_m = metric_width(camera, pixel - half_w * perp, pixel + half_w * perp, z)
+    det.section_px = cross_section(inst, pixel, a2)
+    if det.section_px is not None:
+        det.grasp_width_m = metric_width(camera, det.section_px[0], det.section_px[1], z)
+    z_centre = z + det.width_m / 2
+
+    s = (inst.contour - inst.centroid) @ a2
+    ends = (inst.centroid + (s.min() - 0.5) * a2, inst.centroid + (s.max() + 0.5) * a2)
+    length_plane = metric_length(camera, ends[0], ends[1], z_centre)
+    ref = camera.deproject(pixel + a2, z) - D
+    a3 = None
+    if det.axis_method == "pca" and cfg.axis3d == "pca":
+        pts = instance_points(depth_m, camera, inst, cfg.erode_px)
+        a3 = pca_axis_3d(pts, ref, gate_m=0.5 * length_plane + det.width_m)
+    if a3 is None:
+        a3 = endpoint_axis_3d(depth_m, camera, inst, pixel, a2, 0.5 * float(s.max() - s.min()), z)
+        if a3 @ ref < 0:
+            a3 = -a3
+    det.axis_camera = a3
+    ray = D / np.linalg.norm(D)
+    # The image shows the axis foreshortened by the sine of its angle to the viewing ray.
+    det.length_m = length_plane / max(float(np.sqrt(max(1.0 - (a3 @ ray) ** 2, 0.0))), 0.5)
+    det.shape_class = ("unclassified" if inst.touches_border
+                       else classify_shape(det.length_m, det.width_m))
+    det.point_base = camera.to_base(D)
+    det.axis_base = camera.dir_to_base(a3)
+    # Score: mask confidence × depth coverage, halved for tubers cut by the image border.
+    det.score = float(inst.mean_confidence * (0.5 + 0.5 * det.depth_valid_fraction)
+                      * (cfg.border_penalty if inst.touches_border else 1.0))
+    det.grasp = Grasp(
+        point=det.point_base, axis=det.axis_base, width=det.grasp_width_m, frame="base",
+        shape_class=det.shape_class, score=det.score, length=det.length_m,
+        camera_origin=camera.origin_base, pixel=(float(pixel[0]), float(pixel[1])),
+        meta={"instance": inst.id, "method": det.method, "axis": det.axis_method,
+              "centroid_outside": inst.centroid_outside, "touches_border": inst.touches_border,
+              "width_max_m": det.width_m, "depth_samples": n})
+
+
+def detect(rgb: np.ndarray, depth: np.ndarray, camera: Camera, mask: np.ndarray | None = None,
+           method: str = "centroid", axis: str = "pca", *, instances: np.ndarray | None = None,
+           config: DetectConfig | None = None) -> DetectionResult:
+    """Detect grasps with per-instance details and rejected instances.
+
+    Args:
+        rgb: H×W×3 uint8 colour image (RGB order).
+        depth: H×W depth aligned to ``rgb``: integer raw units (× camera.depth_scale) or float
+            metres; 0 / NaN are holes.
+        camera: intrinsics and T_base_camera; its size must match the images.
+        mask: binary (0/1, 0/255, bool) or probability mask; None runs the saliency model.
+        method: grasp pixel — "centroid" (seed 000; rejected if it falls off a bent tuber),
+            "nearest-contour" (seed 001), or "auto" (centroid, or the nearest contour point
+            when the centroid is off the mask).
+        axis: "pca" (seed 000) or "hough" (seed 001, longest Canny + HoughLinesP segment).
+        instances: instead of a mask, a label image (0 = background, k = instance k; ids kept,
+            no splitting), e.g. ground-truth instance masks.
+    """
+    cfg = config or DetectConfig()
+    if method not in METHODS:
+        raise InputError(f"unknown grasp method {method!r}; choose one of {', '.join(METHODS)}")
+    if axis not in AXES:
+        raise InputError(f"unknown axis method {axis!r}; choose one of {', '.join(AXES)}")
+    if cfg.centroid not in ("moments", "contour-mean"):
+        raise InputError(f"unknown centroid {cfg.centroid!r}; choose 'moments' or 'contour-mean'")
+    if cfg.axis3d not in ("pca", "endpoints"):
+        raise InputError(f"unknown 3D axis method {cfg.axis3d!r}; choose 'pca' or 'endpoints'")
+    rgb, depth = _check_inputs(rgb, depth, camera, mask, instances)
+    depth_m = depth_to_metres(depth, camera)
+    if instances is not None:
+        insts = instances_from_labels(instances, cfg.min_area)
+    else:
+        if mask is None:
+            mask = _segment(rgb)
+        insts = analyze_mask(mask, cfg.threshold, cfg.min_area, cfg.split)
+    gray = None
+    if axis == "hough" and cfg.hough_source == "image":
+        gray = (rgb.astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32)).astype(np.uint8)
+    accepted, rejected = [], []
+    for inst in insts:
+        pixel, used = _grasp_pixel(inst, method, cfg.centroid)
+        det = Detection(instance=inst, pixel=pixel, method=used)
+        _measure(det, depth_m, camera, gray, axis, cfg)
+        (rejected if det.reason else accepted).append(det)
+    accepted.sort(key=lambda d: -d.score)
+    return DetectionResult(accepted, rejected, rgb.shape[:2], camera)
+
+
+def detect_grasps(rgb: np.ndarray, depth: np.ndarray, camera: Camera, mask: np.ndarray | None = None,
+                  method: str = "centroid", axis: str = "pca", **kwargs: Any) -> list[Grasp]:
+    """Grasps in the robot base frame, best score first (see :func:`detect` for the arguments)."""
+    return detect(rgb, depth, camera, mask, method, axis, **kwargs).grasps
