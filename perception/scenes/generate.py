@@ -1,0 +1,599 @@
+"""Scene sampling, rendering and ground truth for generated RGB-D sweet-potato beds.
+
+Frames and units: base frame (= world), metres; soil surface = plane z = 0; camera optical
+frame z forward, x right, y down; pixels (u, v) = (column, row), centres at integers.
+
+Ground truth per tuber (``gt["tubers"]``, one dict per tuber, ``id`` = its value in the
+instance PNG):
+
+- ``pixel`` [u, v]: centroid (image moments m10/m00, m01/m00) of the tuber's exact visible
+  instance mask (all its visible pixels, fragments included), float pixels.
+- ``point_camera`` / ``point_base``: the visible surface point at ``pixel``, from the
+  NOISE-FREE rendered depth z (bilinear over the 2x2 neighbours when all four belong to the
+  tuber, else the depth of the rounded pixel), deprojected as ((u-cx) z/fx, (v-cy) z/fy, z).
+- ``centroid_outside``: the rounded centroid pixel is not a pixel of this tuber (bent tubers).
+  Then ``nearest_contour_pixel`` [u, v] (the tuber pixel nearest to the centroid; it lies on
+  the contour) and ``point_nearest_camera`` / ``point_nearest_base`` (its surface point, same
+  depth source) are given; they are null otherwise.
+- ``axis_camera`` / ``axis_base``: unit true principal axis = the chord through the two
+  centreline end points of the mesh (the tuber's local x). Its sign is arbitrary but
+  canonical (``axis_camera`` x > 0, else y > 0): compare axes up to sign.
+- ``length_m``: extent of the mesh along that axis; ``width_m``: largest cross-section
+  diameter (perpendicular to the centreline); ``shape_class`` =
+  ``perception.shape.classify_shape(length_m, width_m)``; ``curvature`` = centreline arc
+  length / chord (1 = straight); ``sagitta_m`` = centreline bow height.
+- ``buried_fraction``: fraction of the mesh surface area below the soil plane.
+- ``unburied_px``: projected area of the above-soil surface (exact clipped triangles,
+  including the part outside the image); ``occluded_px``: of it, pixels covered by other
+  tubers or clutter; ``cut_px``: pixels outside the image; ``visible_px``: instance pixels.
+  ``visible_fraction`` = visible / (visible + occluded + cut).
+- ``touches_border``: the tuber's mask touches the image border or its projection leaves the
+  image. ``fully_visible``: not touching the border and ``visible_fraction`` >= 0.95.
+- ``adjacent_ids``: ids of tubers whose visible masks touch this one (8-neighbourhood).
+- ``pose_base``: 4x4 pose of the tuber's local frame (origin: chord midpoint on the centreline;
+  x: chord axis, y: bend side, z: up when lying flat); ``placement``: free | touch | overlap.
+
+Scene level: ``soil`` (red | sandy), ``lighting`` (morning | noon | evening) with
+``light``, ``n_tubers``, ``seed`` ([dataset seed, index]), ``generator``, ``camera_mode``,
+``soil_bed`` (centre and half size of the textured soil plane), ``clutter`` counts.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from sp_motion.errors import InputError
+
+from . import clutter as clutter_mod
+from .noise import DepthNoise, apply_color_noise, apply_depth_noise
+from .render import Lighting, MeshData, quat_from_matrix, RenderObject, SceneModel, fovy_for_focal, intrinsics, render
+from .textures import SOILS, skin_texture, soil_texture
+from .tuber import TuberMesh, sample_tuber
+
+GENERATOR = "perception.scenes/1"
+LIGHTINGS = ("morning", "noon", "evening")
+FULLY_VISIBLE_FRACTION = 0.95
+
+
+@dataclass
+class SceneConfig:
+    """Knobs of the scene sampler (defaults: D435i colour stream, mast camera over the bed)."""
+
+    width: int = 640
+    height: int = 480
+    fx: float = 615.0  # at 640x480; scaled with the height for other sizes
+    n_tubers: tuple[int, int] = (2, 6)  # inclusive
+    camera_height: tuple[float, float] = (0.62, 0.78)
+    camera_xy: tuple[float, float] = (0.5, 0.0)
+    wrist_prob: float = 0.15  # closer, more tilted camera
+    tuber_region: tuple[float, float, float, float] | None = None  # x0, x1, y0, y1; None: the view
+    touch_prob: float = 0.25
+    overlap_prob: float = 0.12
+    clutter_density: tuple[float, float] = (0.4, 1.6)
+    class_probs: dict[str, float] | None = None
+    texture_size: int = 768
+    bed_half: float = 0.55
+    depth_noise: DepthNoise = field(default_factory=DepthNoise)
+
+    def validate(self) -> None:
+        if not (32 <= self.width <= 4096 and 32 <= self.height <= 4096):
+            raise InputError(f"image size {self.width}x{self.height} out of range (32..4096)")
+        lo, hi = self.n_tubers
+        if not (1 <= lo <= hi <= 20):
+            raise InputError(f"n_tubers range {self.n_tubers} invalid (1 <= lo <= hi <= 20)")
+
+
+@dataclass
+class Tuber:
+    id: int
+    mesh: TuberMesh
+    R: np.ndarray  # base <- local rotation
+    t: np.ndarray  # local origin in base
+    placement: str
+    skin: np.ndarray | None = None  # texture
+
+    @property
+    def pose(self) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = self.R, self.t
+        return T
+
+    def vertices_base(self) -> np.ndarray:
+        return self.mesh.vertices @ self.R.T + self.t
+
+    def centreline(self, n: int = 24):
+        """Centreline samples in base (n, 3) and the horizontal radius there (n,)."""
+        c, rad = self.mesh.centre, self.mesh.ring_radius
+        idx = np.linspace(0, len(c) - 1, n).round().astype(int)
+        return c[idx] @ self.R.T + self.t, rad[idx]
+
+    def top_z(self) -> np.ndarray:
+        return self.vertices_base()[:, 2].max()
+
+
+def _rot(yaw: float, pitch: float = 0.0, roll: float = 0.0) -> np.ndarray:
+    cy, sy, cp, sp, cr, sr = np.cos(yaw), np.sin(yaw), np.cos(pitch), np.sin(pitch), np.cos(roll), np.sin(roll)
+    Rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    Ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    Rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    return Rz @ Ry @ Rx
+
+
+def _camera_pose(rng: np.random.Generator, cfg: SceneConfig) -> tuple[np.ndarray, str]:
+    """T_base_camera of a mast camera (default) or a closer, tilted wrist camera."""
+    # Default mounting: image right = base -y, image down = base -x, optical axis = base -z.
+    R0 = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+    wrist = rng.random() < cfg.wrist_prob
+    if wrist:
+        height = rng.uniform(0.42, 0.55)
+        tilt = np.radians(rng.uniform(5, 15))
+        roll = rng.uniform(-np.pi, np.pi)
+    else:
+        height = rng.uniform(*cfg.camera_height)
+        tilt = np.radians(abs(rng.normal(0, 2.0)))
+        roll = np.radians(rng.normal(0, 3.0))
+    tilt_dir = rng.uniform(0, 2 * np.pi)
+    axis = np.array([np.cos(tilt_dir), np.sin(tilt_dir), 0.0])
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    R_tilt = np.eye(3) + np.sin(tilt) * K + (1 - np.cos(tilt)) * K @ K
+    R = R_tilt @ R0 @ _rot(roll)  # roll about the optical axis, then tilt in the base frame
+    # Look at a point near the bed centre: camera = target - z_opt * distance.
+    target = np.array([cfg.camera_xy[0] + rng.normal(0, 0.02), cfg.camera_xy[1] + rng.normal(0, 0.02), 0.0])
+    z_opt = R[:, 2]
+    dist = height / -z_opt[2]
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = target - z_opt * dist
+    return T, "wrist" if wrist else "mast"
+
+
+def _footprint(T: np.ndarray, K: dict, w: int, h: int, inset_px: float = 0.0) -> np.ndarray:
+    """Corners (4, 2) of the image on the soil plane z = 0 (base frame)."""
+    pts = []
+    for u, v in ((inset_px, inset_px), (w - 1 - inset_px, inset_px), (w - 1 - inset_px, h - 1 - inset_px),
+                 (inset_px, h - 1 - inset_px)):
+        ray = T[:3, :3] @ np.array([(u - K["cx"]) / K["fx"], (v - K["cy"]) / K["fy"], 1.0])
+        s = -T[2, 3] / ray[2]
+        pts.append((T[:3, 3] + s * ray)[:2])
+    return np.array(pts)
+
+
+def _lighting(rng: np.random.Generator, name: str) -> Lighting:
+    if name == "morning":
+        elev, colour, inten, amb = rng.uniform(16, 35), (1.0, 0.86, 0.72), rng.uniform(0.6, 0.8), (0.30, 0.31, 0.36)
+    elif name == "noon":
+        elev, colour, inten, amb = rng.uniform(58, 85), (1.0, 0.98, 0.94), rng.uniform(0.7, 0.9), (0.32, 0.32, 0.33)
+    else:
+        elev, colour, inten, amb = rng.uniform(10, 22), (1.0, 0.7, 0.48), rng.uniform(0.55, 0.75), (0.26, 0.23, 0.25)
+    az = rng.uniform(0, 2 * np.pi)
+    e = np.radians(elev)
+    d = -np.array([np.cos(e) * np.cos(az), np.cos(e) * np.sin(az), np.sin(e)])
+    amb = tuple(float(a * rng.uniform(0.85, 1.15)) for a in amb)
+    return Lighting(name, d, tuple(float(c * inten) for c in colour), amb)
+
+
+class _Bed:
+    """Tubers placed so far, with cheap 2D clearance queries on centreline capsules."""
+
+    def __init__(self):
+        self.tubers: list[Tuber] = []
+        self._lines: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (xy, z, radius)
+
+    def add(self, tb: Tuber):
+        c, r = tb.centreline()
+        self.tubers.append(tb)
+        self._lines.append((c[:, :2], c[:, 2], r))
+
+    @staticmethod
+    def _lines_of(tb: Tuber):
+        c, r = tb.centreline()
+        return c[:, :2], r
+
+    def clearance(self, tb: Tuber, skip: tuple[int, ...] = ()) -> float:
+        """Smallest horizontal gap between ``tb`` and the placed tubers (negative = overlap)."""
+        xy, r = self._lines_of(tb)
+        best = np.inf
+        for i, (xy2, _, r2) in enumerate(self._lines):
+            if i in skip:
+                continue
+            d = np.linalg.norm(xy[:, None] - xy2[None], axis=2) - r[:, None] - r2[None]
+            best = min(best, float(d.min()))
+        return best
+
+    def free(self, x: float, y: float, rad: float) -> bool:
+        for xy, _, r in self._lines:
+            if np.min(np.hypot(xy[:, 0] - x, xy[:, 1] - y) - r) < rad + 0.003:
+                return False
+        return True
+
+    def top_height(self, x: float, y: float) -> float:
+        h = 0.0
+        for tb, (xy, z, r) in zip(self.tubers, self._lines):
+            d = np.hypot(xy[:, 0] - x, xy[:, 1] - y)
+            inside = d < r
+            if inside.any():
+                fl = tb.mesh.spec.flatten
+                h = max(h, float(np.max(z[inside] + fl * np.sqrt(r[inside] ** 2 - d[inside] ** 2))))
+        return h
+
+
+def _place(rng, bed: _Bed, mesh: TuberMesh, region, cfg: SceneConfig, tid: int) -> Tuber | None:
+    r = mesh.spec.radius_m
+    fl = mesh.spec.flatten
+    mode = "free"
+    if bed.tubers:
+        u = rng.random()
+        mode = "touch" if u < cfg.touch_prob else "overlap" if u < cfg.touch_prob + cfg.overlap_prob else "free"
+    x0, x1, y0, y1 = region
+    for _ in range(40):
+        roll = rng.normal(0, 0.1)
+        if mode == "free":
+            yaw = rng.uniform(-np.pi, np.pi)
+            pitch = float(np.clip(rng.normal(0, 0.03), -0.08, 0.08))
+            hc = r * rng.uniform(0.05, 0.8)  # centreline above the soil: the full width stays visible
+            tb = Tuber(tid, mesh, _rot(yaw, pitch, roll), np.array([rng.uniform(x0, x1), rng.uniform(y0, y1), hc]), mode)
+            if bed.clearance(tb) > 0.004:
+                return tb
+        elif mode == "touch":
+            j = int(rng.integers(len(bed.tubers)))
+            other = bed.tubers[j]
+            ax = other.R[:, 0]
+            yaw = np.arctan2(ax[1], ax[0]) + rng.normal(0, 0.3) + (np.pi if rng.random() < 0.5 else 0)
+            pitch = float(np.clip(rng.normal(0, 0.03), -0.08, 0.08))
+            hc = r * rng.uniform(0.1, 0.8)
+            side = np.array([-ax[1], ax[0]]) * (1 if rng.random() < 0.5 else -1)
+            along = np.array([ax[0], ax[1]]) * rng.uniform(-0.4, 0.4) * other.mesh.length_m
+            lo, hi = 0.0, r + other.mesh.spec.radius_m + 0.2
+            R = _rot(yaw, pitch, roll)
+            for _ in range(14):  # bisection on the sideways offset until the gap is ~0
+                mid = (lo + hi) / 2
+                xy = other.t[:2] + along + side * mid
+                gap = bed.clearance(Tuber(tid, mesh, R, np.array([*xy, hc]), mode), skip=tuple(
+                    i for i in range(len(bed.tubers)) if i != j))
+                lo, hi = (mid, hi) if gap < 0 else (lo, mid)
+            xy = other.t[:2] + along + side * hi
+            tb = Tuber(tid, mesh, R, np.array([*xy, hc]), mode)
+            if bed.clearance(tb, skip=(j,)) > 0.004 and x0 - 0.05 < xy[0] < x1 + 0.05 and y0 - 0.05 < xy[1] < y1 + 0.05:
+                return tb
+        else:  # overlap: rest across another tuber, one tip on the soil
+            j = int(rng.integers(len(bed.tubers)))
+            other = bed.tubers[j]
+            c, rad = other.centreline()
+            i = int(rng.integers(len(c) // 4, 3 * len(c) // 4))
+            p = c[i]
+            h1 = p[2] + other.mesh.spec.flatten * rad[i] + fl * r * 0.9
+            ax = other.R[:, 0]
+            yaw = np.arctan2(ax[1], ax[0]) + rng.choice([-1, 1]) * rng.uniform(0.6, 1.57)
+            s = rng.uniform(-0.3, 0.3) * mesh.length_m
+            a_far = mesh.length_m / 2 * (1 if s >= 0 else -1)
+            a_p = -s
+            slope = (0.006 - h1) / (a_far - a_p)
+            hc = h1 - slope * a_p
+            pitch = -np.arctan(slope)
+            R = _rot(yaw, pitch, roll)
+            xy = p[:2] + R[:2, 0] / np.linalg.norm(R[:2, 0]) * s * np.cos(pitch)
+            tb = Tuber(tid, mesh, R, np.array([*xy, hc]), mode)
+            if bed.clearance(tb, skip=(j,)) > 0.004:
+                return tb
+    return None
+
+
+def _clip_triangles_above(V: np.ndarray, F: np.ndarray):
+    """Mesh surface above z = 0 as polygon groups: whole triangles (n, 3, 3) and the clipped
+    triangles crossing the plane, as triangles and quads (Sutherland-Hodgman on one plane)."""
+    tri = V[F]
+    below = tri[:, :, 2] < 0
+    nb = below.sum(1)
+    tris, quads = [tri[nb == 0]], []
+    for t in tri[(nb == 1) | (nb == 2)]:
+        poly = []
+        for k in range(3):
+            a, b = t[k], t[(k + 1) % 3]
+            if a[2] >= 0:
+                poly.append(a)
+            if (a[2] >= 0) != (b[2] >= 0):
+                s = a[2] / (a[2] - b[2])
+                poly.append(a + s * (b - a))
+        (tris if len(poly) == 3 else quads).append(np.array(poly)[None])
+    out = [np.concatenate(tris)] if tris else []
+    if quads:
+        out.append(np.concatenate(quads))
+    return out
+
+
+def _silhouette(polys, T_cb: np.ndarray, K: dict, w: int, h: int, pad: int):
+    """Rasterized union of projected polygons on a canvas padded by ``pad`` pixels."""
+    canvas = np.zeros((h + 2 * pad, w + 2 * pad), np.uint8)
+    shift = 4
+    R, t = T_cb[:3, :3], T_cb[:3, 3]
+    for group in polys:
+        if not len(group):
+            continue
+        pc = group @ R.T + t  # (n, k, 3)
+        ok = np.all(pc[..., 2] > 1e-3, axis=1)
+        pc = pc[ok]
+        uv = np.stack([K["fx"] * pc[..., 0] / pc[..., 2] + K["cx"] + pad,
+                       K["fy"] * pc[..., 1] / pc[..., 2] + K["cy"] + pad], -1)
+        if group.shape[1] == 3:
+            # Back faces of a closed surface are covered by its front faces: skip them.
+            d1, d2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
+            front = d1[:, 0] * d2[:, 1] - d2[:, 0] * d1[:, 1] >= 0
+            if front.sum() < len(front) // 3:  # winding reversed by the camera: keep the others
+                front = ~front
+            uv = uv[front]
+        pts = np.round(uv * (1 << shift)).astype(np.int32)
+        for p in pts:
+            cv2.fillConvexPoly(canvas, p, 1, lineType=cv2.LINE_8, shift=shift)
+    return canvas.astype(bool)
+
+
+def _deproject(u: float, v: float, z: float, K: dict) -> np.ndarray:
+    return np.array([(u - K["cx"]) * z / K["fx"], (v - K["cy"]) * z / K["fy"], z])
+
+
+def _depth_at(depth: np.ndarray, inst: np.ndarray, k: int, u: float, v: float) -> float:
+    h, w = depth.shape
+    u0, v0 = int(np.floor(u)), int(np.floor(v))
+    if 0 <= u0 < w - 1 and 0 <= v0 < h - 1 and np.all(inst[v0:v0 + 2, u0:u0 + 2] == k):
+        a, b = u - u0, v - v0
+        d = depth[v0:v0 + 2, u0:u0 + 2].astype(np.float64)
+        return float((1 - a) * (1 - b) * d[0, 0] + a * (1 - b) * d[0, 1] + (1 - a) * b * d[1, 0] + a * b * d[1, 1])
+    return float(depth[min(max(int(round(v)), 0), h - 1), min(max(int(round(u)), 0), w - 1)])
+
+
+def _r(x, nd: int = 6):
+    return [round(float(a), nd) for a in np.asarray(x).ravel()]
+
+
+@dataclass
+class Scene:
+    """One generated scene in memory (arrays as written to the PNGs, plus noise-free depth)."""
+
+    rgb: np.ndarray  # (H, W, 3) uint8
+    depth_m: np.ndarray  # (H, W) float32, with sensor noise and holes (0)
+    depth_clean_m: np.ndarray  # (H, W) float32, noise-free rendered depth
+    instance: np.ndarray  # (H, W) uint16
+    mask: np.ndarray  # (H, W) uint8 0/255
+    camera: dict  # camera YAML content
+    gt: dict
+    meshes: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]  # id -> (V_base, F, uv)
+
+
+def _rng(rng_or_seed) -> tuple[np.random.Generator, list]:
+    if isinstance(rng_or_seed, np.random.Generator):
+        return rng_or_seed, []
+    if isinstance(rng_or_seed, (int, np.integer)):
+        return np.random.default_rng(np.random.SeedSequence([int(rng_or_seed)])), [int(rng_or_seed)]
+    if isinstance(rng_or_seed, (tuple, list)):
+        return np.random.default_rng(np.random.SeedSequence([int(s) for s in rng_or_seed])), [int(s) for s in rng_or_seed]
+    raise InputError(f"seed must be an int, a tuple of ints or a numpy Generator, not {type(rng_or_seed).__name__}")
+
+
+def generate_scene(rng_or_seed=0, width: int = 640, height: int = 480, config: SceneConfig | None = None) -> Scene:
+    """Sample, render and annotate one scene. Same seed (and config) => identical arrays."""
+    cfg = config or SceneConfig(width=width, height=height)
+    if config is not None and (width, height) != (640, 480):
+        cfg = SceneConfig(**{**cfg.__dict__, "width": width, "height": height})
+    cfg.validate()
+    rng, seed = _rng(rng_or_seed)
+    W, H = cfg.width, cfg.height
+    f = cfg.fx * H / 480.0
+    fovy = fovy_for_focal(H, f)
+    K = intrinsics(W, H, fovy)
+    T_bc, cam_mode = _camera_pose(rng, cfg)
+    soil = SOILS[int(rng.integers(2))]
+    light = _lighting(rng, LIGHTINGS[int(rng.integers(3))])
+
+    # Tubers.
+    if cfg.tuber_region is not None:
+        region = cfg.tuber_region
+    else:
+        fp = _footprint(T_bc, K, W, H, inset_px=0.08 * min(W, H))
+        region = (fp[:, 0].min(), fp[:, 0].max(), fp[:, 1].min(), fp[:, 1].max())
+    probs = cfg.class_probs
+    names = list(probs) if probs else None
+    bed = _Bed()
+    n = int(rng.integers(cfg.n_tubers[0], cfg.n_tubers[1] + 1))
+    for k in range(1, n + 1):
+        target = names[rng.choice(len(names), p=np.array(list(probs.values())) / sum(probs.values()))] if names else None
+        mesh = sample_tuber(rng, target)
+        tb = _place(rng, bed, mesh, region, cfg, len(bed.tubers) + 1)
+        if tb is not None:
+            bed.add(tb)
+    soil_img, soil_rgb = soil_texture(rng, soil, cfg.texture_size, tuple(light.direction))
+    for tb in bed.tubers:
+        tb.skin, _ = skin_texture(rng, soil_rgb)
+
+    fp_all = _footprint(T_bc, K, W, H, inset_px=-0.05 * min(W, H))
+    area = (fp_all[:, 0].min(), fp_all[:, 0].max(), fp_all[:, 1].min(), fp_all[:, 1].max())
+    items = clutter_mod.sample_clutter(rng, area, soil, bed.free, bed.top_height,
+                                       density=rng.uniform(*cfg.clutter_density))
+
+    objects: list[RenderObject] = []
+    for tb in bed.tubers:
+        m = tb.mesh
+        objects.append(RenderObject(
+            f"tuber_{tb.id}", "mesh", tb.t, quat_from_matrix(tb.R), (1, 1, 1, 1),
+            mesh=MeshData(m.vertices, m.faces, m.normals, m.texcoords), texture=tb.skin,
+            instance=tb.id, specular=float(rng.uniform(0.15, 0.35)), shininess=float(rng.uniform(0.2, 0.5))))
+    for i, it in enumerate(items):
+        objects.append(RenderObject(
+            f"{it.kind}_{i}", it.geom, it.pos, it.quat, it.rgba, size=it.size,
+            mesh=MeshData(it.vertices, it.faces, shell=it.shell) if it.geom == "mesh" else None,
+            specular=0.05 if it.kind != "leaf" else 0.2, shininess=0.1))
+    bed_center = (float(T_bc[0, 3]), float(T_bc[1, 3]))
+    model = SceneModel(W, H, fovy, T_bc, soil_img, bed_center, cfg.bed_half, light, objects)
+    out = render(model)
+
+    depth_noisy = apply_depth_noise(out.depth_m, rng, K["fx"], cfg.depth_noise)
+    rgb = apply_color_noise(out.rgb, rng)
+    inst = out.instance
+    mask = np.where(inst > 0, 255, 0).astype(np.uint8)
+    camera = {"width": W, "height": H, **{k: round(v, 6) for k, v in K.items()}, "depth_scale": 0.001,
+              "distortion": [0.0, 0.0, 0.0, 0.0, 0.0], "T_base_camera": [_r(row, 9) for row in T_bc]}
+
+    soil_gid = 0
+    T_cb = np.linalg.inv(T_bc)
+    occluder = (out.geom_ids >= 0) & (out.geom_ids != soil_gid)
+    tubers_gt, meshes = [], {}
+    for tb in bed.tubers:
+        k = tb.id
+        V = tb.vertices_base()
+        F = tb.mesh.faces
+        meshes[k] = (V, F, tb.mesh.texcoords)
+        sel = inst == k
+        vis = int(sel.sum())
+        # Unburied projected area from the exact clipped mesh, on a padded canvas.
+        polys = _clip_triangles_above(V, F)
+        pc = V @ T_cb[:3, :3].T + T_cb[:3, 3]
+        uu = K["fx"] * pc[:, 0] / pc[:, 2] + K["cx"]
+        vv = K["fy"] * pc[:, 1] / pc[:, 2] + K["cy"]
+        pad = int(np.ceil(max(0, -uu.min(), -vv.min(), uu.max() - W + 1, vv.max() - H + 1))) + 2
+        sil = _silhouette(polys, T_cb, K, W, H, pad)
+        sil_in = sil[pad:pad + H, pad:pad + W]
+        cut = int(sil.sum() - sil_in.sum())
+        # Pixels of the silhouette (shrunk by 1 px against rasterization differences) showing
+        # another object in front.
+        core = cv2.erode(sil_in.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        occ = int(np.sum(core & ~sel & occluder))
+        on_border = bool(vis and (sel[0].any() or sel[-1].any() or sel[:, 0].any() or sel[:, -1].any()))
+        touches_border = on_border or cut > 0
+        denom = vis + occ + cut
+        vis_frac = vis / denom if denom else 0.0
+        tri = V[F]
+        areas = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+        buried = float(np.sum(areas * (tri[:, :, 2] < 0).mean(1)) / areas.sum())
+        axis_b = tb.R[:, 0]
+        axis_c = T_cb[:3, :3] @ axis_b
+        if axis_c[0] < -1e-9 or (abs(axis_c[0]) <= 1e-9 and axis_c[1] < 0):
+            axis_c, axis_b = -axis_c, -axis_b
+        g = {"id": k, "visible_px": vis}
+        if vis:
+            mom = cv2.moments(sel.astype(np.uint8), binaryImage=True)
+            u, v = mom["m10"] / mom["m00"], mom["m01"] / mom["m00"]
+            z = _depth_at(out.depth_m, inst, k, u, v)
+            p_c = _deproject(u, v, z, K)
+            ur, vr = min(max(int(round(u)), 0), W - 1), min(max(int(round(v)), 0), H - 1)
+            outside = bool(inst[vr, ur] != k)
+            g.update(pixel=_r([u, v], 3), point_camera=_r(p_c), point_base=_r(T_bc[:3, :3] @ p_c + T_bc[:3, 3]),
+                     centroid_outside=outside, nearest_contour_pixel=None, point_nearest_camera=None,
+                     point_nearest_base=None)
+            if outside:
+                ys, xs = np.nonzero(sel)
+                i = int(np.argmin((xs - u) ** 2 + (ys - v) ** 2))
+                pn = _deproject(xs[i], ys[i], float(out.depth_m[ys[i], xs[i]]), K)
+                g.update(nearest_contour_pixel=[int(xs[i]), int(ys[i])], point_nearest_camera=_r(pn),
+                         point_nearest_base=_r(T_bc[:3, :3] @ pn + T_bc[:3, 3]))
+            ys, xs = np.nonzero(sel)
+            g["bbox"] = [int(xs.min()), int(ys.min()), int(xs.max()), int(ys.max())]
+            ring = cv2.dilate(sel.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) & ~sel
+            g["adjacent_ids"] = sorted(int(a) for a in np.unique(inst[ring]) if a not in (0, k))
+        else:
+            g.update(pixel=None, point_camera=None, point_base=None, centroid_outside=False,
+                     nearest_contour_pixel=None, point_nearest_camera=None, point_nearest_base=None,
+                     bbox=None, adjacent_ids=[])
+        m = tb.mesh
+        g.update(
+            axis_camera=_r(axis_c), axis_base=_r(axis_b), length_m=round(m.length_m, 6), width_m=round(m.width_m, 6),
+            shape_class=m.shape_class, curvature=round(m.spec.curvature, 5),
+            sagitta_m=round(m.sagitta_m, 6),
+            visible_fraction=round(vis_frac, 4), buried_fraction=round(buried, 4), unburied_px=vis + occ + cut,
+            occluded_px=occ, cut_px=cut, touches_border=touches_border,
+            fully_visible=bool(not touches_border and vis_frac >= FULLY_VISIBLE_FRACTION),
+            placement=tb.placement, pose_base=[_r(row, 9) for row in tb.pose],
+        )
+        tubers_gt.append(g)
+
+    counts = {kind: sum(1 for it in items if it.kind == kind) for kind in clutter_mod.CLUTTER_KINDS}
+    gt = {
+        "generator": GENERATOR, "seed": seed, "width": W, "height": H, "soil": soil, "lighting": light.name,
+        "light": {"direction_base": _r(light.direction), "diffuse": _r(light.diffuse, 4), "ambient": _r(light.ambient, 4)},
+        "camera_mode": cam_mode, "n_tubers": len(bed.tubers),
+        "soil_bed": {"center": [bed_center[0], bed_center[1], 0.0], "half_size": [cfg.bed_half, cfg.bed_half],
+                     "plane_z": 0.0},
+        "clutter": counts, "tubers": tubers_gt,
+    }
+    return Scene(rgb, depth_noisy, out.depth_m, inst, mask, camera, gt, meshes)
+
+
+def write_scene(scene: Scene, out_dir: str | Path, stem: str, labelme: bool = False, meshes: bool = False) -> None:
+    """Write one scene in the shared folder layout (rgb/ depth/ mask/ instance/ camera/ gt/ ...)."""
+    import yaml
+
+    out = Path(out_dir)
+    for sub in ("rgb", "depth", "mask", "instance", "camera", "gt"):
+        (out / sub).mkdir(parents=True, exist_ok=True)
+    _imwrite(out / "rgb" / f"{stem}.png", cv2.cvtColor(scene.rgb, cv2.COLOR_RGB2BGR))
+    depth_mm = np.clip(np.round(scene.depth_m * 1000.0), 0, 65535).astype(np.uint16)
+    _imwrite(out / "depth" / f"{stem}.png", depth_mm)
+    _imwrite(out / "mask" / f"{stem}.png", scene.mask)
+    _imwrite(out / "instance" / f"{stem}.png", scene.instance.astype(np.uint16))
+    (out / "camera" / f"{stem}.yaml").write_text(yaml.safe_dump(scene.camera, sort_keys=False, default_flow_style=None))
+    (out / "gt" / f"{stem}.json").write_text(json.dumps(scene.gt, indent=1) + "\n")
+    if labelme:
+        from .labelme import to_labelme
+
+        (out / "labelme").mkdir(exist_ok=True)
+        doc = to_labelme(scene.instance, image_path=f"../rgb/{stem}.png")
+        (out / "labelme" / f"{stem}.json").write_text(json.dumps(doc, indent=1) + "\n")
+    if meshes:
+        mdir = out / "mesh" / stem
+        mdir.mkdir(parents=True, exist_ok=True)
+        for k, (V, F, uv) in scene.meshes.items():
+            write_obj(mdir / f"tuber_{k}.obj", V, F, uv)
+
+
+def write_obj(path: Path, V: np.ndarray, F: np.ndarray, uv: np.ndarray | None = None) -> None:
+    """Wavefront OBJ (vertices in metres, base frame; faces 1-based)."""
+    lines = ["# sp_motion generated tuber, base frame, metres"]
+    lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in V]
+    if uv is not None:
+        lines += [f"vt {a:.5f} {b:.5f}" for a, b in uv]
+        lines += [f"f {a + 1}/{a + 1} {b + 1}/{b + 1} {c + 1}/{c + 1}" for a, b, c in F]
+    else:
+        lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in F]
+    Path(path).write_text("\n".join(lines) + "\n")
+
+
+def _imwrite(path: Path, img: np.ndarray) -> None:
+    from sp_motion.errors import SceneError
+
+    if not cv2.imwrite(str(path), img):
+        raise SceneError(f"could not write {path}")
+
+
+def generate_dataset(out_dir: str | Path, n: int, seed: int = 0, width: int = 640, height: int = 480,
+                     labelme: bool = False, meshes: bool = False, progress: bool = True,
+                     config: SceneConfig | None = None, start: int = 0) -> list[str]:
+    """Generate ``n`` scenes into ``out_dir``; scene i uses seed [seed, i]. Returns the stems."""
+    if not isinstance(n, (int, np.integer)) or n < 1:
+        raise InputError(f"n must be a positive integer, got {n!r}")
+    cfg = config or SceneConfig(width=width, height=height)
+    if config is not None:
+        cfg = SceneConfig(**{**config.__dict__, "width": width, "height": height})
+    cfg.validate()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    stems = []
+    it = range(start, start + n)
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(it, desc="scenes", unit="scene")
+    classes: dict[str, int] = {}
+    for i in it:
+        stem = f"{i:05d}"
+        scene = generate_scene((seed, i), config=cfg)
+        write_scene(scene, out, stem, labelme=labelme, meshes=meshes)
+        for t in scene.gt["tubers"]:
+            classes[t["shape_class"]] = classes.get(t["shape_class"], 0) + 1
+        stems.append(stem)
+    index = {"generator": GENERATOR, "seed": seed, "n": n, "start": start, "width": cfg.width, "height": cfg.height,
+             "labelme": labelme, "meshes": meshes, "stems": stems, "shape_classes": dict(sorted(classes.items()))}
+    (out / "index.json").write_text(json.dumps(index, indent=1) + "\n")
+    return stems

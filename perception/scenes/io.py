@@ -1,0 +1,94 @@
+"""Read generated (or Labelme-annotated) scenes back from the shared folder layout."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from sp_motion.errors import ImageError, InputError
+
+
+@dataclass
+class SceneData:
+    """One scene as stored on disk. Images are (H, W[, 3]); depth in metres (0 = hole)."""
+
+    stem: str
+    rgb: np.ndarray  # uint8 RGB
+    depth_m: np.ndarray  # float32 metres
+    mask: np.ndarray  # bool saliency mask
+    instances: np.ndarray  # uint16 instance ids (0 = background)
+    camera: dict  # camera YAML content (width, height, fx, fy, cx, cy, depth_scale, T_base_camera, ...)
+    gt: dict = field(default_factory=dict)
+    camera_path: Path | None = None
+
+    @property
+    def T_base_camera(self) -> np.ndarray:
+        return np.asarray(self.camera.get("T_base_camera", np.eye(4)), float)
+
+    @property
+    def tubers(self) -> list[dict]:
+        return list(self.gt.get("tubers", []))
+
+
+def _read(path: Path, flags: int) -> np.ndarray:
+    if not path.is_file():
+        raise ImageError(f"missing scene file {path}")
+    img = cv2.imread(str(path), flags)
+    if img is None:
+        raise ImageError(f"cannot read image {path}")
+    return img
+
+
+def load_scene(directory: str | Path, stem: str) -> SceneData:
+    """Load ``DIR/{rgb,depth,mask,instance,camera,gt}/STEM.*`` (gt optional, e.g. for real data)."""
+    import yaml
+
+    d = Path(directory)
+    if not d.is_dir():
+        raise InputError(f"scene directory {d} does not exist")
+    rgb = cv2.cvtColor(_read(d / "rgb" / f"{stem}.png", cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    cam_path = d / "camera" / f"{stem}.yaml"
+    if not cam_path.is_file():
+        raise InputError(f"missing camera file {cam_path}")
+    camera = yaml.safe_load(cam_path.read_text())
+    if not isinstance(camera, dict):
+        raise InputError(f"camera file {cam_path} is not a YAML mapping")
+    depth_raw = _read(d / "depth" / f"{stem}.png", cv2.IMREAD_UNCHANGED)
+    if depth_raw.dtype != np.uint16 or depth_raw.ndim != 2:
+        raise ImageError(f"depth {stem}.png must be a 16-bit single-channel PNG, got {depth_raw.dtype} {depth_raw.shape}")
+    depth = depth_raw.astype(np.float32) * float(camera.get("depth_scale", 0.001))
+    inst_path = d / "instance" / f"{stem}.png"
+    if inst_path.is_file():
+        inst = _read(inst_path, cv2.IMREAD_UNCHANGED).astype(np.uint16)
+    else:
+        inst = None
+    mask_path = d / "mask" / f"{stem}.png"
+    if mask_path.is_file():
+        mask = _read(mask_path, cv2.IMREAD_GRAYSCALE) > 127
+    elif inst is not None:
+        mask = inst > 0
+    else:
+        raise ImageError(f"scene {stem} has neither mask/ nor instance/ PNG")
+    if inst is None:
+        inst = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)[1].astype(np.uint16)
+    for name, img in (("depth", depth), ("mask", mask), ("instance", inst)):
+        if img.shape[:2] != rgb.shape[:2]:
+            raise ImageError(f"{name} {stem}.png is {img.shape[1]}x{img.shape[0]} but rgb is {rgb.shape[1]}x{rgb.shape[0]}")
+    gt_path = d / "gt" / f"{stem}.json"
+    gt = json.loads(gt_path.read_text()) if gt_path.is_file() else {}
+    return SceneData(stem, rgb, depth, mask, inst, camera, gt, cam_path)
+
+
+def list_stems(directory: str | Path) -> list[str]:
+    """Stems of a scene folder: from index.json when present, else the rgb/ PNG names."""
+    d = Path(directory)
+    idx = d / "index.json"
+    if idx.is_file():
+        return list(json.loads(idx.read_text())["stems"])
+    if not (d / "rgb").is_dir():
+        raise InputError(f"{d} is not a scene folder (no index.json, no rgb/)")
+    return sorted(p.stem for p in (d / "rgb").glob("*.png"))
