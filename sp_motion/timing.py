@@ -123,6 +123,22 @@ def _grid(s_knots: np.ndarray, n: int) -> np.ndarray:
     return grid
 
 
+def _line_grid(wp, length, limits, safety, pp, path_speed_max) -> np.ndarray:
+    """Gridpoints [0, s_acc, L - s_acc, L] of the trapezoidal optimum on a straight line."""
+    u = np.abs(wp[1] - wp[0]) / length  # |dq/ds|, constant on the line
+    moving = u > 0
+    v = float(np.min(limits.qd_max[moving] * safety / u[moving]))
+    a = float(np.min(limits.qdd_max[moving] * safety / u[moving]))
+    if path_speed_max is not None:
+        chord = float(np.linalg.norm(pp[1] - pp[0])) / length
+        if chord > 0:
+            v = min(v, float(path_speed_max) * safety / chord)
+    s_acc = 0.5 * v * v / a
+    if 2.0 * s_acc >= length:
+        return np.array([0.0, 0.5 * length, length])
+    return np.array([0.0, s_acc, length - s_acc, length])
+
+
 def _check_inputs(waypoints, limits, path_points, path_speed_max, gridpoints, safety):
     if not isinstance(limits, JointLimits):
         raise TimingError(f"limits must be a JointLimits, got {type(limits).__name__}")
@@ -192,11 +208,19 @@ def time_path(waypoints, limits: JointLimits, *, path_points=None, path_speed_ma
         if arc is not None:
             constraints.append(PathSpeedConstraint(arc, float(path_speed_max) * safety))
 
-    n = int(gridpoints) if gridpoints is not None else DEFAULT_GRIDPOINTS
+    if len(wp) == 2:
+        # Straight joint-space line: q'' = 0, so the time-optimal profile is a trapezoid whose
+        # switch points are known; with them as gridpoints the constant-acceleration
+        # parametrization represents the optimum exactly (a uniform grid loses ~Δs per switch).
+        grid = _line_grid(wp, s[-1], limits, safety, pp, path_speed_max)
+        if gridpoints is not None:
+            grid = np.union1d(grid, np.linspace(0.0, s[-1], int(gridpoints)))
+    else:
+        n = int(gridpoints) if gridpoints is not None else DEFAULT_GRIDPOINTS
+        grid = _grid(s, n)
     # Target for the dense check against the *true* limits: halfway between the scaled limits
     # and the limits, so the 1 kHz samples between check points keep a margin.
     target = 1.0 - 0.5 * (1.0 - float(safety))
-    grid = _grid(s, n)
     for attempt in range(MAX_REFINEMENTS + 1):
         piece = _solve(algo, constraints, path, wp, s, grid)
         ratios, q_bad = _dense_ratios(piece, limits, arc, path_speed_max)
