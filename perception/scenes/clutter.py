@@ -132,9 +132,9 @@ def sample_clutter(rng: np.random.Generator, area: tuple[float, float, float, fl
         p = spot(rad)
         if p is None:
             continue
-        size = (rad, rad * rng.uniform(0.6, 1.0), rad * rng.uniform(0.35, 0.7))
+        size = (rad, rad * rng.uniform(0.6, 1.0), rad * rng.uniform(0.2, 0.45))
         base = np.array([0.50, 0.25, 0.16]) if soil == "red" else np.array([0.66, 0.56, 0.43])
-        rgb = np.clip(base * rng.uniform(0.75, 1.1) + rng.normal(0, 0.02, 3), 0, 1)
+        rgb = np.clip(base * rng.uniform(0.7, 0.95) + rng.normal(0, 0.02, 3), 0, 1)
         items.append(ClutterItem("clod", "ellipsoid", np.array([p[0], p[1], -size[2] * rng.uniform(0.2, 0.6)]),
                                  yaw_quat(rng.uniform(0, 2 * np.pi)), (*rgb, 1.0), size=size))
     n_leaf = rng.poisson(3 * density)
@@ -148,9 +148,9 @@ def sample_clutter(rng: np.random.Generator, area: tuple[float, float, float, fl
         z = max(top_height(px, py) for px, py in foot[:: max(1, len(foot) // 8)])
         state = rng.random()
         if state < 0.5:  # fresh
-            rgb = (rng.uniform(0.18, 0.3), rng.uniform(0.35, 0.5), rng.uniform(0.1, 0.2))
+            rgb = (rng.uniform(0.16, 0.26), rng.uniform(0.28, 0.4), rng.uniform(0.1, 0.18))
         elif state < 0.8:  # yellowing
-            rgb = (rng.uniform(0.5, 0.65), rng.uniform(0.5, 0.6), rng.uniform(0.15, 0.25))
+            rgb = (rng.uniform(0.42, 0.55), rng.uniform(0.42, 0.5), rng.uniform(0.15, 0.22))
         else:  # dry, brown
             rgb = (rng.uniform(0.35, 0.5), rng.uniform(0.25, 0.33), rng.uniform(0.12, 0.2))
         tilt = (rng.normal(0, 0.15), rng.normal(0, 0.15)) if z <= 0 else (rng.normal(0, 0.3), rng.normal(0, 0.3))

@@ -26,7 +26,8 @@ instance PNG):
 - ``unburied_px``: projected area of the above-soil surface (exact clipped triangles,
   including the part outside the image); ``occluded_px``: of it, pixels covered by other
   tubers or clutter; ``cut_px``: pixels outside the image; ``visible_px``: instance pixels.
-  ``visible_fraction`` = visible / (visible + occluded + cut).
+  ``visible_fraction`` = visible / (visible + occluded + cut); ``projected_px``: the raw
+  rasterized projected area (agrees with an unoccluded mask to ~1-2 %).
 - ``touches_border``: the tuber's mask touches the image border or its projection leaves the
   image. ``fully_visible``: not touching the border and ``visible_fraction`` >= 0.95.
 - ``adjacent_ids``: ids of tubers whose visible masks touch this one (8-neighbourhood).
@@ -503,6 +504,7 @@ def generate_scene(rng_or_seed=0, width: int = 640, height: int = 480, config: S
             shape_class=m.shape_class, curvature=round(m.spec.curvature, 5),
             sagitta_m=round(m.sagitta_m, 6),
             visible_fraction=round(vis_frac, 4), buried_fraction=round(buried, 4), unburied_px=vis + occ + cut,
+            projected_px=int(sil.sum()),
             occluded_px=occ, cut_px=cut, touches_border=touches_border,
             fully_visible=bool(not touches_border and vis_frac >= FULLY_VISIBLE_FRACTION),
             placement=tb.placement, pose_base=[_r(row, 9) for row in tb.pose],

@@ -90,10 +90,15 @@ def apply_color_noise(rgb: np.ndarray, rng: np.random.Generator, strength: float
     """Sensor noise, exposure / white-balance jitter and a slight vignette (uint8 in and out)."""
     h, w = rgb.shape[:2]
     img = rgb.astype(np.float32)
-    gain = (rng.uniform(0.9, 1.1) * (1 + rng.normal(0, 0.03, 3))).astype(np.float32)
+    # Auto exposure: a camera brings the mean brightness to a target, so low-sun scenes are
+    # not simply dark (the render's absolute brightness depends on the sun elevation).
+    mean = float(img.mean()) + 1e-3
+    exposure = float(np.clip(rng.uniform(95, 130) / mean, 0.8, 1.8))
+    gain = (exposure * (1 + rng.normal(0, 0.03, 3))).astype(np.float32)
     vignette = 1 - np.float32(rng.uniform(0.05, 0.2)) * _radius2(h, w)
     img = img * gain[None, None, :] * vignette[..., None]
     img += rng.standard_normal(img.shape, dtype=np.float32) * np.float32(2.0 * strength)
-    if rng.random() < 0.3:  # slight defocus / motion blur
-        img = cv2.GaussianBlur(img, (0, 0), rng.uniform(0.4, 0.9))
+    # Optics: a real colour camera is never pixel-sharp (also hides the aliasing of the render).
+    sigma = rng.uniform(0.5, 0.75) if rng.random() < 0.8 else rng.uniform(0.8, 1.3)
+    img = cv2.GaussianBlur(img, (0, 0), sigma)
     return np.clip(img, 0, 255).astype(np.uint8)

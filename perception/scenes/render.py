@@ -109,7 +109,9 @@ def build_spec(scene: SceneModel) -> mujoco.MjSpec:
     vis.global_.offwidth = max(scene.width, 64)
     vis.global_.offheight = max(scene.height, 64)
     vis.quality.shadowsize = 2048
-    vis.quality.offsamples = 4
+    # No MSAA: resolving it doubles the read-back time on Mesa, and exact per-pixel ids and
+    # depths are what the ground truth needs; the colour image is softened in noise.py instead.
+    vis.quality.offsamples = 0
     vis.map.znear = ZNEAR
     vis.map.zfar = ZFAR
     vis.map.shadowclip = 0.8

@@ -13,16 +13,16 @@ SOILS = ("red", "sandy")
 
 # Base colours (linear-ish sRGB, 0..1) sampled per scene around these.
 _SOIL_BASE = {
-    "red": ((0.55, 0.27, 0.17), (0.06, 0.04, 0.03)),  # Hainan laterite: red-brown
-    "sandy": ((0.72, 0.62, 0.48), (0.06, 0.05, 0.05)),  # light beige-grey sand
+    "red": ((0.58, 0.30, 0.17), (0.02, 0.015, 0.01)),  # Hainan laterite: red-brown
+    "sandy": ((0.72, 0.63, 0.50), (0.015, 0.015, 0.015)),  # light beige-grey sand
 }
 # Sweet-potato skins: reddish purple, pink-brown, copper.
 _SKINS = (
-    (0.55, 0.18, 0.24),
-    (0.62, 0.30, 0.30),
-    (0.70, 0.38, 0.32),
-    (0.48, 0.16, 0.22),
-    (0.66, 0.34, 0.26),
+    (0.50, 0.20, 0.24),
+    (0.56, 0.29, 0.29),
+    (0.62, 0.36, 0.31),
+    (0.44, 0.18, 0.22),
+    (0.60, 0.33, 0.26),
 )
 
 
@@ -76,11 +76,11 @@ class _SoilBase:
         shape = (size, size)
         s = size / 1024.0  # blob radii are in texels of a 1024 texture over ~1.6 m
         relief = value_noise(rng, shape, (8, 40, 160), (1.0, 0.6, 0.35))
-        relief += 0.5 * value_noise(rng, shape, (300,), (1.0,))  # crumbs
+        relief += 0.2 * value_noise(rng, shape, (220,), (1.0,))  # crumbs
         clods = _blobs(rng, shape, int(size * size / 700 * rng.uniform(0.5, 1.5)), (2 * s, 8 * s), irregular=True)
         relief = cv2.GaussianBlur(relief + 0.8 * clods, (0, 0), 1.0)
         gy, gx = np.gradient(relief)
-        self.gx, self.gy = (gx * 6).astype(np.float32), (gy * 6).astype(np.float32)
+        self.gx, self.gy = (gx * 4).astype(np.float32), (gy * 4).astype(np.float32)
         self.inv_norm = (1.0 / np.sqrt(self.gx**2 + self.gy**2 + 1)).astype(np.float32)
         self.tone = (1.0 + 0.18 * value_noise(rng, shape, (12, 50), (1.0, 0.5))).astype(np.float32)
         self.moist = value_noise(rng, shape, (3, 6)).astype(np.float32)
@@ -115,12 +115,14 @@ def soil_texture(rng: np.random.Generator, kind: str, size: int = 768,
     b = _BANK[key]
     k_rot, flip = int(rng.integers(4)), bool(rng.integers(2))
     base, jitter = _SOIL_BASE[kind]
-    colour = np.clip(np.array(base) + rng.normal(0, 1, 3) * np.array(jitter), 0, 1).astype(np.float32)
+    # Brightness varies (moisture, exposure); the hue only a little.
+    colour = np.array(base) * rng.uniform(0.82, 1.1) + rng.normal(0, 1, 3) * np.array(jitter)
+    colour = np.clip(colour, 0, 1).astype(np.float32)
     ld = -np.asarray(light_dir, np.float32)
     ld /= np.linalg.norm(ld)
     # Texture rows run along -y of the plane, columns along +x (MuJoCo plane texture mapping).
     lam = (-b.gx * ld[0] + b.gy * ld[1] + ld[2]) * b.inv_norm
-    shade = 0.55 + 0.45 * np.clip(lam / max(float(ld[2]), 0.3), 0.0, 1.4)
+    shade = 0.65 + 0.35 * np.clip(lam / max(float(ld[2]), 0.45), 0.0, 1.4)
     moist = 0.25 * np.clip(b.moist + rng.uniform(-0.4, 0.2), 0, 1)
     lum = (b.tone - moist) * shade
     grain_col = np.array([0.85, 0.80, 0.72] if kind == "sandy" else [0.62, 0.55, 0.48], np.float32)
@@ -150,9 +152,9 @@ def skin_texture(rng: np.random.Generator, soil_rgb: np.ndarray, size: tuple[int
     img = base[None, None, :] * tone[..., None]
     eyes = _blobs(rng, (h, w), int(rng.integers(4, 14)), (0.6, 1.6))
     img *= (1 - 0.35 * eyes)[..., None]
-    dirt = rng.uniform(0.0, 0.6) if dirt is None else dirt
-    stain = np.clip((value_noise(rng, (h, w), (3, 8, 20)) + dirt - 0.55) * 2.5, 0, 1) * rng.uniform(0.6, 0.95)
-    soil = np.clip(soil_rgb * rng.uniform(0.8, 1.05), 0, 1)
+    dirt = rng.uniform(0.0, 0.45) if dirt is None else dirt
+    stain = np.clip((value_noise(rng, (h, w), (4, 10, 24)) + dirt - 0.5) * 3.0, 0, 1) * rng.uniform(0.5, 0.85)
+    soil = np.clip(soil_rgb * rng.uniform(0.6, 0.85), 0, 1)  # stains are moist, darker than the bed
     img = img * (1 - stain[..., None]) + soil[None, None, :] * stain[..., None]
     img += rng.normal(0, 0.015, img.shape)
     img = np.clip(img, 0, 1)
