@@ -114,7 +114,6 @@ class CollisionChecker:
             m = self._pair_margin[(i, j)]
             self.geom_data.collisionRequests[k].security_margin = m
             self.geom_data.collisionRequests[k].enable_contact = False
-            self.geom_data.distanceRequests[k].enable_nearest_points = False
 
     def _add_static(self, name: str, geometry, placement: pin.SE3) -> int:
         go = pin.GeometryObject(name, 0, 0, placement, geometry)
@@ -183,7 +182,10 @@ class CollisionChecker:
         pts = np.asarray(points, dtype=float).reshape(-1, 3)
         if len(pts) < 4:
             raise InputError("a convex scene object needs at least 4 points")
-        hull = coal.Convex.convexHull(pts, False, None)
+        vec = coal.StdVec_Vec3s()
+        for p in pts:
+            vec.append(p)
+        hull = coal.Convex.convexHull(vec, False, "")
         self.add_object(name, hull, None, **kw)
 
     def remove_object(self, name: str) -> None:

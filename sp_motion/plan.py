@@ -290,6 +290,7 @@ class PickPlanner:
             ground_z=c.ground_z, finger_soil_depth=c.finger_soil_depth) if c.check_collisions else None
         lim = self.robot.limits
         self.timing_limits = lim.scaled(c.velocity_scaling, c.acceleration_scaling)
+        import toppra  # noqa: F401  (pay toppra's ~1 s import here, not in the first plan's timing)
 
     # --- helpers ---------------------------------------------------------------------------------
     def _cost(self, q_from: np.ndarray, q_to: np.ndarray) -> float:
@@ -473,13 +474,21 @@ class PickPlanner:
                 return PickPlan(robot, grasp, traj, list(traj.segments), events, k,
                                 [outcomes[id(x)] for x in cands], poses.as_dict(), dict(clock.ms), d,
                                 c, q_start, waypoints, report)
-        reasons = {o.name: o.reason for o in (outcomes[id(x)] for x in cands) if o.status == "failed"}
+        failed = [outcomes[id(x)] for x in cands if outcomes[id(x)].status == "failed"]
+        reasons = {o.name: o.reason for o in failed}
         p = grasp.point
-        residuals = [o.residual for o in outcomes.values() if o.residual is not None]
+        residuals = [o.residual for o in failed if o.residual is not None]
         best = min(residuals, key=lambda r: r[0]) if residuals else None
-        raise NoFeasibleCandidateError(
-            f"no feasible pick for the grasp at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m with {robot.name}: "
-            + "; ".join(f"{n}: {r}" for n, r in reasons.items()), reasons=reasons, residual=best)
+        where = f"the grasp at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m"
+        if len(residuals) == len(failed) and best is not None:
+            msg = (f"{where} is unreachable for {robot.name}: best IK residual {best[0] * 1e3:.1f} mm / "
+                   f"{math.degrees(best[1]):.2f}° over {len(failed)} candidates")
+        else:
+            shown = [o for o in failed if o.candidate.tier == 0] or failed[:2]
+            msg = (f"no feasible pick for {where} with {robot.name}: "
+                   + "; ".join(f"{o.name}: {o.reason}" for o in shown)
+                   + (f" (+{len(failed) - len(shown)} more candidates failed)" if len(failed) > len(shown) else ""))
+        raise NoFeasibleCandidateError(msg, reasons=reasons, residual=best)
 
 
 _PLANNERS: dict[tuple, PickPlanner] = {}

@@ -131,10 +131,11 @@ class Robot:
 
     Frames: the URDF root is the world (robot base). ``fk(q)`` gives ``world_T_tcp``.
     Attributes: ``name``, ``model`` (pinocchio.Model with the TCP frame), ``collision_model``,
-    ``visual_model`` (pinocchio.GeometryModel), ``tcp_frame`` / ``tcp_frame_id``,
+    ``visual_model`` (pinocchio.GeometryModel, lazy), ``tcp_frame`` / ``tcp_frame_id``,
     ``joint_names``, ``q_home``, ``limits`` (:class:`JointLimits`, datasheet values),
     ``gripper`` (:class:`GripperSpec`), ``urdf_path`` (augmented URDF), ``source_urdf``,
-    ``package_dirs``, ``srdf_pairs`` (link pairs excluded from self-collision).
+    ``package_dirs``, ``srdf_pairs`` (link pairs excluded from self-collision),
+    ``kinematics_urdf_path`` (same tree without geometry, for placo).
     """
 
     def __init__(self, spec: dict[str, Any], yaml_path: Path):
@@ -168,10 +169,9 @@ class Robot:
         self.collision_urdf_path = (self.urdf_path if self.source_collision_urdf == self.source_urdf
                                     else self._augment(self.source_collision_urdf, "-collision"))
 
+        self.kinematics_urdf_path = self._augment(self.source_urdf, "-kinematics", geometry=False)
         try:
             self.model: pin.Model = pin.buildModelFromUrdf(str(self.urdf_path))
-            self.visual_model = pin.buildGeomFromUrdf(self.model, str(self.urdf_path),
-                                                      pin.GeometryType.VISUAL, None, self.package_dirs)
             self.collision_model = pin.buildGeomFromUrdf(
                 self.model, str(self.collision_urdf_path), pin.GeometryType.COLLISION, None,
                 self.package_dirs)
@@ -188,14 +188,32 @@ class Robot:
         self.srdf_pairs = self._srdf_pairs(spec, base_dir)
         self._data = self.model.createData()
 
+    @cached_property
+    def visual_model(self) -> pin.GeometryModel:
+        """Visual geometry (meshes; loaded on first use: the Franka .dae files take ~1 s)."""
+        try:
+            return pin.buildGeomFromUrdf(self.model, str(self.urdf_path), pin.GeometryType.VISUAL,
+                                         None, self.package_dirs)
+        except (RuntimeError, ValueError) as exc:
+            raise RobotModelError(f"{self.yaml_path}: pinocchio cannot load the visuals: {exc}") from exc
+
     # --- URDF augmentation -------------------------------------------------------------------
-    def _augment(self, source: Path, suffix: str) -> Path:
-        """Write the augmented URDF (see module docstring) to the cache; return its path."""
+    def _augment(self, source: Path, suffix: str, geometry: bool = True) -> Path:
+        """Write the augmented URDF (see module docstring) to the cache; return its path.
+
+        ``geometry=False`` drops visual/collision elements: a kinematics-only URDF that placo
+        loads in milliseconds (it would otherwise parse every mesh).
+        """
         try:
             tree = ET.parse(source)
         except ET.ParseError as exc:
             raise RobotModelError(f"{source}: not a valid URDF ({exc})") from exc
         root = tree.getroot()
+        if not geometry:
+            for link in root.findall("link"):
+                for tag in ("visual", "collision"):
+                    for el in link.findall(tag):
+                        link.remove(el)
         share = Path(self.package_dirs[0])
         for mesh in root.iter("mesh"):
             fn = mesh.get("filename", "")
@@ -325,10 +343,10 @@ class Robot:
 
     # --- placo ---------------------------------------------------------------------------------
     def placo_robot(self):
-        """A new ``placo.RobotWrapper`` on the augmented URDF (collisions not loaded)."""
+        """A new ``placo.RobotWrapper`` on the kinematics-only augmented URDF."""
         import placo
 
-        return placo.RobotWrapper(str(self.urdf_path), placo.Flags.ignore_collisions)
+        return placo.RobotWrapper(str(self.kinematics_urdf_path), placo.Flags.ignore_collisions)
 
     @cached_property
     def placo(self):

@@ -1,0 +1,61 @@
+"""`sp-motion plan`: plan a timed pick for one 3D grasp and write the plan files."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from ..errors import InputError
+
+
+def _finite(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    return v  # NaN / inf are rejected with a clear message by Grasp / PlanConfig
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robot", default="fr3", help="robot name (fr3, panda, ur5) or robot YAML path")
+    p.add_argument("--point", nargs=3, type=_finite, required=True, metavar=("X", "Y", "Z"),
+                   help="grasp point in the robot base frame (m)")
+    p.add_argument("--axis", nargs=3, type=_finite, required=True, metavar=("AX", "AY", "AZ"),
+                   help="object principal axis (any length, sign irrelevant)")
+    p.add_argument("--width", type=_finite, help="object width across the axis (m); default: open fully")
+    p.add_argument("--approach-distance", type=_finite, help="pre-grasp distance along the approach (m)")
+    p.add_argument("--min-approach-distance", type=_finite, help="shortest accepted approach (m)")
+    p.add_argument("--lift-height", type=_finite, help="lift along world +z (m)")
+    p.add_argument("--q-start", nargs="+", type=_finite, metavar="Q",
+                   help="start joint positions (rad); default: the robot's home")
+    p.add_argument("--config", help="plan config YAML (PlanConfig fields); flags override it")
+    p.add_argument("--out", required=True, help="plan JSON to write (sp_motion.plan/1)")
+    p.add_argument("--csv", help="also write the 1 kHz samples as CSV")
+    p.add_argument("--dt", type=_finite, help="sample period of the files (s, default 0.001)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..grasp import Grasp
+    from ..plan import PlanConfig, plan_pick
+    from ..robot import load_robot
+
+    robot = load_robot(args.robot)
+    cfg = PlanConfig.from_yaml(args.config) if args.config else PlanConfig()
+    overrides = {"approach_distance": args.approach_distance, "lift_height": args.lift_height,
+                 "min_approach_distance": args.min_approach_distance, "dt": args.dt}
+    d = cfg.to_dict()
+    d.update({k: v for k, v in overrides.items() if v is not None})
+    if args.approach_distance is not None and args.min_approach_distance is None:
+        d["min_approach_distance"] = min(d["min_approach_distance"], args.approach_distance)
+    cfg = PlanConfig.from_dict(d)
+    if args.width is not None and not (math.isfinite(args.width) and args.width > 0):
+        raise InputError(f"--width must be a positive number of metres, got {args.width}")
+    grasp = Grasp(args.point, args.axis, width=args.width)
+    plan = plan_pick(robot, grasp, q_start=args.q_start, config=cfg)
+    plan.to_json(args.out)
+    print(plan.summary())
+    print(f"wrote {args.out}")
+    if args.csv:
+        plan.to_csv(args.csv)
+        print(f"wrote {args.csv}")
+    return 0

@@ -1,0 +1,109 @@
+"""Grasp -> candidate TCP poses: closing ⟂ object axis, approach modes, flip, offsets, poses."""
+
+import math
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from sp_motion.errors import InputError
+from sp_motion.grasp import Grasp
+from sp_motion.targets import (approach_direction, approach_distances, grasp_candidates,
+                               grasp_frame, pick_poses)
+
+
+def _random_grasps(n, seed=0):
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        yield Grasp(rng.uniform([0.3, -0.2, 0.0], [0.7, 0.2, 0.1]), rng.normal(size=3),
+                    camera_origin=[0.5, 0.0, 0.7])
+
+
+def _assert_rotation(R):
+    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+    assert np.linalg.det(R) == pytest.approx(1.0, abs=1e-12)
+
+
+@pytest.mark.parametrize("mode", ["top_down", "camera_ray", "vector"])
+def test_closing_axis_perpendicular_to_object_axis(mode):
+    for g in _random_grasps(50):
+        cands = grasp_candidates(g, approach_mode=mode, approach_vector=[0.3, 0.1, -1.0],
+                                 tilt_offsets=[math.radians(20), math.radians(-20)])
+        assert len(cands) == 6
+        for c in cands:
+            R = c.pose.rotation
+            _assert_rotation(R)
+            assert abs(R[:, 1] @ g.axis) < 1e-9, c.name  # fingers close across the object
+            np.testing.assert_allclose(c.pose.translation, g.point)
+            np.testing.assert_allclose(np.cross(R[:, 1], R[:, 2]), R[:, 0], atol=1e-12)
+
+
+def test_approach_modes():
+    g = Grasp([0.5, 0.1, 0.03], [1, 0, 0], camera_origin=[0.5, 0.0, 0.7])
+    np.testing.assert_allclose(approach_direction(g), [0, 0, -1])
+    ray = g.point - g.camera_origin
+    np.testing.assert_allclose(approach_direction(g, "camera_ray"), ray / np.linalg.norm(ray))
+    np.testing.assert_allclose(approach_direction(g, "vector", [0, 0, -2]), [0, 0, -1])
+    # tilt leans the approach about the object axis (x): it stays ⟂ x and is 30° off vertical
+    a = approach_direction(g, tilt=math.radians(30))
+    assert abs(a @ [1, 0, 0]) < 1e-12
+    assert math.degrees(math.acos(-a[2])) == pytest.approx(30.0)
+    with pytest.raises(InputError, match="camera_origin"):
+        approach_direction(Grasp([0.5, 0, 0], [1, 0, 0]), "camera_ray")
+    with pytest.raises(InputError, match="non-zero"):
+        approach_direction(g, "vector", [0, 0, 0])
+    with pytest.raises(InputError, match="approach mode"):
+        approach_direction(g, "sideways")
+    with pytest.raises(InputError, match="base frame"):
+        approach_direction(Grasp([0.5, 0, 0.5], [1, 0, 0], frame="camera"))
+
+
+def test_flip_is_half_turn_about_approach():
+    g = Grasp([0.5, 0.0, 0.03], [1, 1, 0])
+    nominal, flip = grasp_candidates(g)
+    assert not nominal.flip and flip.flip
+    np.testing.assert_allclose(flip.approach, nominal.approach, atol=1e-12)
+    np.testing.assert_allclose(flip.closing, -nominal.closing, atol=1e-12)
+    rel = nominal.pose.actInv(flip.pose)
+    assert np.linalg.norm(pin.log3(rel.rotation)) == pytest.approx(math.pi)
+    assert grasp_candidates(g, symmetric=False)[0].name == "nominal"
+    assert len(grasp_candidates(g, symmetric=False)) == 1
+
+
+def test_top_down_frame_for_horizontal_axis():
+    T = grasp_frame([0.5, 0, 0.03], [1, 0, 0], [0, 0, -1])
+    np.testing.assert_allclose(T.rotation[:, 2], [0, 0, -1])
+    assert abs(T.rotation[:, 1] @ [1, 0, 0]) < 1e-12
+    # object axis parallel to the approach: still a valid frame
+    T2 = grasp_frame([0.5, 0, 0.03], [0, 0, 1], [0, 0, -1])
+    _assert_rotation(T2.rotation)
+
+
+def test_yaw_offsets_are_tier_2_and_rotate_about_approach():
+    g = Grasp([0.5, 0.0, 0.03], [1, 0, 0])
+    cands = grasp_candidates(g, yaw_offsets=[math.radians(10)])
+    yaw = [c for c in cands if c.yaw]
+    assert {c.tier for c in yaw} == {2}
+    for c in yaw:
+        assert math.degrees(math.asin(abs(c.closing @ g.axis))) == pytest.approx(10.0)
+        np.testing.assert_allclose(c.approach, [0, 0, -1], atol=1e-12)
+
+
+def test_pick_poses():
+    g = Grasp([0.5, 0.1, 0.03], [1, 0.5, 0])
+    c = grasp_candidates(g, approach_mode="vector", approach_vector=[0.2, 0, -1])[0]
+    poses = pick_poses(c, 0.1, 0.15, retreat=[0, 0.2, 0])
+    np.testing.assert_allclose(poses.pregrasp.translation, g.point - 0.1 * c.approach)
+    np.testing.assert_allclose(poses.lift.translation, g.point + [0, 0, 0.15])
+    np.testing.assert_allclose(poses.retreat.translation, g.point + [0, 0.2, 0.15])
+    for p in poses.as_dict().values():
+        np.testing.assert_allclose(p.rotation, c.pose.rotation)
+
+
+def test_approach_distances_min_max():
+    assert approach_distances(0.1, 0.04, 3) == pytest.approx([0.1, 0.07, 0.04])
+    assert approach_distances(0.1, 0.1) == [0.1]
+    with pytest.raises(InputError):
+        approach_distances(0.1, 0.2)
+    with pytest.raises(InputError):
+        approach_distances(float("nan"), 0.01)
