@@ -1,0 +1,198 @@
+"""`sp-motion demo`: bundled RGB-D scene -> segmentation -> grasps -> pick plan -> files + HTML.
+
+Stages and what they use: scene (perception.scenes.io), segmentation (the shipped saliency
+model via perception.segment, or the scene's ground-truth mask when no model is shipped),
+detection (perception.detect), planning (sp_motion.plan_pick, best grasp first, the next one
+when it is unreachable), outputs (plan.json / plan.csv, grasps.json, q/qd/qdd plots against the
+limits, a self-contained meshcat HTML). ``--execute`` streams the plan to a Franka arm.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError, PlanningError, SpMotionError
+
+DEMO_SCENE = Path(__file__).resolve().parents[2] / "perception" / "assets" / "demo_scene"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robot", default="fr3", help="robot name (fr3, panda, ur5) or robot YAML (default fr3)")
+    p.add_argument("--out", default="out", help="output folder (default out/)")
+    p.add_argument("--scene", default=None,
+                   help=f"scene folder in the generated layout (default: bundled {DEMO_SCENE.name}/)")
+    p.add_argument("--stem", default=None, help="scene stem inside the folder (default: the first)")
+    p.add_argument("--config", default=None, help="plan config YAML (sp_motion.PlanConfig fields), "
+                                                  "e.g. one saved by notebooks/02_tune_approach_pose")
+    p.add_argument("--segmentation", choices=("auto", "model", "gt"), default="auto",
+                   help="auto: the shipped saliency model if present, else the ground-truth mask")
+    p.add_argument("--method", default="centroid", help="grasp pixel: centroid | nearest-contour | auto")
+    p.add_argument("--axis", default="pca", help="object axis: pca | hough")
+    p.add_argument("--geometry", choices=("visual", "collision"), default="visual",
+                   help="robot meshes in the HTML: visual (true look, large file) or collision (small)")
+    p.add_argument("--fps", type=float, default=30.0, help="keyframes per second in the HTML animation")
+    p.add_argument("--no-html", action="store_true", help="skip the meshcat HTML export")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--execute", action="store_true",
+                   help="stream the plan to a Franka arm (FR3 only; plans from the measured configuration)")
+    p.add_argument("--robot-ip", default=None, help="robot (or franky-sim) address for --execute")
+
+
+class _Stages:
+    """Wall time per stage, in ms."""
+
+    def __init__(self) -> None:
+        self.ms: dict[str, float] = {}
+
+    def run(self, name: str, fn, *a, **kw):
+        t0 = time.perf_counter()
+        try:
+            return fn(*a, **kw)
+        finally:
+            self.ms[name] = self.ms.get(name, 0.0) + (time.perf_counter() - t0) * 1e3
+
+
+def _segment(data, mode: str) -> tuple[np.ndarray, str]:
+    """(mask, description): the shipped model's saliency, or the ground-truth mask."""
+    if mode in ("auto", "model"):
+        try:
+            from perception.segment import SHIPPED_CHECKPOINT, predict_saliency
+        except ImportError as exc:  # perception.segment not built yet
+            if mode == "model":
+                raise InputError(f"--segmentation model: no segmentation module ({exc})") from exc
+        else:
+            if Path(SHIPPED_CHECKPOINT).is_file():
+                prob = predict_saliency(data.rgb)
+                return prob, f"model ({Path(SHIPPED_CHECKPOINT).name})"
+            if mode == "model":
+                raise InputError(f"--segmentation model: no shipped checkpoint at {SHIPPED_CHECKPOINT}")
+    return data.mask, "ground-truth mask (no shipped model)" if mode == "auto" else "ground-truth mask"
+
+
+def _plan_best(robot, detections, q_start, config, stages):
+    """Plan for each accepted detection in score order until one works.
+    Returns (index, plan, attempts) with attempts = [(index, "planned"|reason)]."""
+    from ..plan import plan_pick
+
+    attempts = []
+    for i, det in enumerate(detections):
+        try:
+            plan = stages.run("plan", plan_pick, robot, det.grasp, q_start=q_start, config=config)
+        except PlanningError as exc:
+            attempts.append((i, f"{type(exc).__name__}: {exc}"))
+            continue
+        attempts.append((i, "planned"))
+        return i, plan, attempts
+    return None, None, attempts
+
+
+def _measured_q(args, robot):
+    """The arm's current joint positions (for --execute); FR3 + a driver only."""
+    if args.robot_ip is None:
+        raise InputError("--execute needs --robot-ip (the arm's or franky-sim's address)")
+    if robot.name != "fr3":
+        raise InputError(f"--execute supports the FR3 only (libfranka), not {robot.name!r}")
+    try:
+        from .. import drivers
+    except ImportError as exc:
+        raise InputError(f"--execute: the Franka driver is not available ({exc})") from exc
+    read = getattr(drivers, "read_joint_positions", None)
+    return None if read is None else np.asarray(read(args.robot_ip), float)
+
+
+def run(args: argparse.Namespace) -> int:
+    from perception.detect import detect
+    from ..plan import PlanConfig
+    from ..robot import load_robot
+    from ..viz.scene import Scene
+
+    stages = _Stages()
+    t_all = time.perf_counter()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    folder = Path(args.scene) if args.scene else DEMO_SCENE
+    if not folder.is_dir():
+        raise InputError(f"scene folder not found: {folder}"
+                         + (" (the bundled demo scene is missing from this checkout)" if not args.scene else ""))
+    config = PlanConfig.from_yaml(args.config) if args.config else PlanConfig()
+    robot = stages.run("robot", load_robot, args.robot)
+    q_start = _measured_q(args, robot) if args.execute else None
+
+    scene = stages.run("scene", Scene.from_folder, folder, args.stem)
+    data = scene.data
+    mask, seg_source = stages.run("segmentation", _segment, data, args.segmentation)
+    result = stages.run("detection", detect, data.rgb, data.depth_m, scene.camera, mask=mask,
+                        method=args.method, axis=args.axis)
+    if not result.detections and args.segmentation == "auto" and not seg_source.startswith("ground"):
+        # The model found nothing graspable: say so, and fall back to the ground-truth mask.
+        seg_source += "; found no graspable tuber, fell back to the ground-truth mask"
+        result = stages.run("detection", detect, data.rgb, data.depth_m, scene.camera, mask=data.mask,
+                            method=args.method, axis=args.axis)
+    index, plan, attempts = _plan_best(robot, result.detections, q_start, config, stages)
+
+    grasps_doc = result.to_dict()
+    grasps_doc.update({"scene": scene.name, "segmentation": seg_source, "chosen": index,
+                       "attempts": [{"grasp": i, "result": r} for i, r in attempts]})
+    (out / "grasps.json").write_text(json.dumps(grasps_doc, indent=2) + "\n")
+
+    print(f"scene {scene.name}: {data.rgb.shape[1]}x{data.rgb.shape[0]} RGB-D, segmentation: {seg_source}")
+    print(f"objects found: {len(result.detections)} graspable, {len(result.rejected)} rejected"
+          + "".join(f"\n  rejected at pixel ({d.pixel[0]:.0f}, {d.pixel[1]:.0f}): {d.reason}"
+                    for d in result.rejected))
+    for i, r in attempts:
+        if r != "planned":
+            print(f"  grasp #{i + 1} not plannable: {r}")
+    if plan is None:
+        print(f"wrote {out / 'grasps.json'}")
+        raise PlanningError(f"none of the {len(result.detections)} detected grasps could be planned "
+                            "(see the reasons above)")
+    det = result.detections[index]
+    g = det.grasp
+    print(f"chosen grasp #{index + 1} (score {g.score:.2f}, class {g.shape_class}): point "
+          f"({g.point[0]:.3f}, {g.point[1]:.3f}, {g.point[2]:.3f}) m, axis "
+          f"({g.axis[0]:.2f}, {g.axis[1]:.2f}, {g.axis[2]:.2f}), width "
+          + (f"{g.width * 1e3:.0f} mm" if g.width else "unknown"))
+    print(plan.summary())
+
+    written = [out / "grasps.json", out / "plan.json", out / "plan.csv"]
+    stages.run("export", plan.to_json, out / "plan.json")
+    stages.run("export", plan.to_csv, out / "plan.csv")
+    if not args.no_plots:
+        from ..plots import plot_trajectory
+
+        written += stages.run("plots", plot_trajectory, plan.trajectory, robot.limits, out,
+                              segments=plan.segments, joint_names=robot.joint_names)
+    html = None
+    if not args.no_html:
+        from ..viz.html import export_html
+
+        scene.grasped = scene.nearest_tuber(g.point)
+        html = stages.run("html", export_html, plan, scene, out / "plan.html",
+                          geometry=args.geometry, fps=args.fps)
+        written.append(html)
+
+    if args.execute:
+        stages.run("execute", _execute, args, plan)
+
+    total = (time.perf_counter() - t_all) * 1e3
+    print("time per stage: " + ", ".join(f"{k} {v:.0f} ms" for k, v in stages.ms.items())
+          + f" (total {total:.0f} ms)")
+    print("wrote " + ", ".join(str(p) for p in written))
+    if html is not None:
+        print(f"open the 3D replay: {html.resolve().as_uri()}  (add ?t=1.5 to pause at 1.5 s)")
+    return 0
+
+
+def _execute(args, plan) -> None:
+    from .. import drivers
+
+    execute_plan = getattr(drivers, "execute_plan", None)
+    if execute_plan is None:
+        raise SpMotionError("--execute: sp_motion.drivers.execute_plan is not available yet")
+    report = execute_plan(plan, args.robot_ip)
+    print(f"executed on {args.robot_ip}: {report}")

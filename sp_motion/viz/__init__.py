@@ -1,0 +1,26 @@
+"""Meshcat visualization of robots, scenes and pick plans; standalone HTML export.
+
+Quick use::
+
+    from sp_motion.viz import PickViewer, Scene, export_html
+    export_html(plan, Scene.from_folder("perception/assets/demo_scene"), "out/plan.html")
+
+    viewer = PickViewer("fr3", live=True)   # starts a meshcat server; viewer.url to open
+    viewer.show_plan(plan); ...; viewer.close()
+
+Modules: ``server`` (meshcat server lifecycle), ``offline`` (server-less window for exports),
+``robot`` (pinocchio MeshcatVisualizer wrapper), ``scene`` (soil, tubers, point cloud, camera,
+grasps, paths), ``animation`` (plan -> meshcat Animation), ``html`` (self-contained HTML),
+``viewer`` (PickViewer, tying them together).
+"""
+
+from .animation import gripper_width, plan_animation
+from .html import export_html
+from .offline import OfflineWindow, offline_visualizer
+from .robot import RobotViz
+from .scene import Scene, Tuber, point_cloud
+from .server import MeshcatServer
+from .viewer import PickViewer
+
+__all__ = ["MeshcatServer", "OfflineWindow", "offline_visualizer", "RobotViz", "Scene", "Tuber",
+           "point_cloud", "plan_animation", "gripper_width", "export_html", "PickViewer"]

@@ -1,0 +1,175 @@
+"""PickViewer: one meshcat scene with the robot, the scene around it and a plan on top.
+
+Live (a meshcat server, for notebooks and scripts) or offline (no server; for HTML export).
+Node layout under the meshcat root: ``robot/`` (arm), ``scene/`` (soil, tubers, point cloud,
+camera), ``plan/`` (candidate triads, approach/lift lines, TCP path, TCP marker).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import meshcat
+import meshcat.transformations as tf
+import numpy as np
+
+from ..errors import InputError
+from .animation import gripper_width, plan_animation, sample_times
+from .html import finish_html
+from .offline import offline_visualizer
+from .robot import RobotViz
+from .scene import (Scene, draw_candidates, draw_marker, draw_pick_lines, draw_scene,
+                    draw_tcp_path)
+from .server import MeshcatServer
+
+
+class PickViewer:
+    """The robot (``sp_motion.Robot`` or a robot name) in a meshcat visualizer.
+
+    Args:
+        robot: a Robot or a bundled robot name.
+        vis: a ``meshcat.Visualizer`` to draw into; None = offline (no server) unless ``live``.
+        live: start a meshcat server (or connect to ``zmq_url``) and draw there.
+        geometry: "visual" or "collision" meshes for the robot.
+    """
+
+    def __init__(self, robot, vis: meshcat.Visualizer | None = None, *, live: bool = False,
+                 zmq_url: str | None = None, geometry: str = "visual"):
+        if isinstance(robot, str):
+            from ..robot import load_robot
+
+            robot = load_robot(robot)
+        self.robot = robot
+        self.server: MeshcatServer | None = None
+        if vis is None:
+            if live or zmq_url is not None:
+                self.server = MeshcatServer(zmq_url)
+                vis = self.server.vis
+            else:
+                vis = offline_visualizer()
+        self.vis = vis
+        self.scene: Scene | None = None
+        self.plan = None
+        self.animation = None
+        self.robot_viz = RobotViz.from_robot(vis, robot, root="robot", geometry=geometry)
+        self.robot_viz.display(robot.q_home, gripper_width=getattr(robot.gripper, "max_opening", None))
+        self.set_view()
+
+    # --- camera ------------------------------------------------------------------------------
+    def set_view(self, target=(0.42, -0.05, 0.18), eye=(1.2, -0.85, 0.75)) -> None:
+        """Orbit the viewer's camera around ``target`` from ``eye`` (base frame, metres)."""
+        target, eye = np.asarray(target, float), np.asarray(eye, float)
+        d = eye - target
+        self.vis["/Cameras/default"].set_transform(tf.translation_matrix(target))
+        # meshcat's camera sits in a y-up frame rotated +90° about x: (x, y, z)_world = (x, -z, y)
+        self.vis["/Cameras/default/rotated/<object>"].set_property("position", [d[0], d[2], -d[1]])
+
+    # --- content -------------------------------------------------------------------------------
+    def show_scene(self, scene: Scene, *, point_stride: int = 4, point_cloud: bool = True) -> dict:
+        """Draw ``scene`` (replacing the previous one); returns what was drawn."""
+        if not isinstance(scene, Scene):
+            raise InputError(f"scene must be a sp_motion.viz.Scene, got {type(scene).__name__}")
+        self.scene = scene
+        return draw_scene(self.vis["scene"], scene, stride=point_stride, point_cloud_on=point_cloud)
+
+    def show_plan(self, plan, *, fps: float = 30.0, animate: bool = True, path_dt: float = 0.01,
+                  play: bool = True, repetitions: int = 1) -> dict:
+        """Draw ``plan``'s candidates, straight segments and TCP path, put the robot at its
+        start and (``animate``) load its animation; returns the candidate reasons."""
+        self.plan = plan
+        node = self.vis["plan"]
+        node.delete()
+        traj = getattr(plan, "trajectory", plan)
+        duration = float(traj.duration)
+        reasons = {}
+        if getattr(plan, "candidates", None):
+            reasons = draw_candidates(node["candidates"], plan.candidates)
+        if getattr(plan, "poses", None):
+            draw_pick_lines(node["lines"], plan.poses)
+        times = sample_times(duration, 1.0 / path_dt)
+        qs = np.array([traj.sample(float(t))[0] for t in times])
+        draw_tcp_path(node["tcp_path"], self.robot_viz.tcp_positions(qs), times,
+                      getattr(plan, "segments", None))
+        draw_marker(node["tcp"], self.robot_viz.tcp_positions(qs[:1])[0], 0.005, 0xFFDD00)
+        self.robot_viz.display(qs[0], gripper_width=gripper_width(plan, 0.0))
+        carried = self._carried(plan)
+        if animate:
+            self.animation = plan_animation(self.robot_viz, plan, fps=fps, carried=carried,
+                                            marker="plan/tcp")
+            self.vis.set_animation(self.animation, play=play, repetitions=repetitions)
+        return reasons
+
+    def _carried(self, plan) -> dict[str, np.ndarray]:
+        """The grasped tuber's node (scene.grasped, else the one nearest the grasp point)."""
+        if self.scene is None:
+            return {}
+        name = self.scene.grasped
+        poses = getattr(plan, "poses", None) or {}
+        if name is None and "grasp" in poses:
+            name = self.scene.nearest_tuber(_translation(poses["grasp"]))
+        if name is None:
+            return {}
+        T0 = np.eye(4)
+        for t in self.scene.tubers:
+            if t.label == name:
+                T0 = t.pose()
+        return {f"scene/tubers/{name}": T0}
+
+    def display(self, q, gripper_width: float | None = None) -> None:
+        """Put the robot at joint positions ``q`` (rad)."""
+        self.robot_viz.display(q, gripper_width=gripper_width)
+
+    # --- output --------------------------------------------------------------------------------
+    @staticmethod
+    def caption(plan) -> str:
+        """One or two lines about ``plan`` for the HTML overlay."""
+        traj = getattr(plan, "trajectory", plan)
+        segs = ", ".join(f"{s.name} {s.t_end - s.t_start:.2f} s" for s in getattr(plan, "segments", []))
+        robot = getattr(getattr(plan, "robot", None), "name", getattr(plan, "robot", ""))
+        head = f"sp_motion pick plan ({robot}), {float(traj.duration):.2f} s"
+        cand = getattr(getattr(plan, "candidate", None), "name", None)
+        if cand:
+            head += f", candidate {cand}"
+        return head + (f"\n{segs}" if segs else "") + "\nadd ?t=SECONDS to the URL to pause at a time"
+
+    def html(self, caption: str | None = None) -> str:
+        """The self-contained HTML page of the current scene (see :mod:`sp_motion.viz.html`)."""
+        return finish_html(self.vis.static_html(), caption)
+
+    def save_html(self, path: str | Path, caption: str | None = None) -> Path:
+        """Write :meth:`html` to ``path``; returns it."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(self.html(caption), encoding="utf-8")
+        return path
+
+    @property
+    def url(self) -> str | None:
+        """The live viewer's web URL (None when offline)."""
+        return self.server.web_url if self.server is not None else None
+
+    def jupyter_cell(self, height: int = 500):
+        """IPython HTML embedding the viewer: live iframe, or the static page when offline."""
+        if self.server is not None:
+            return self.vis.jupyter_cell(height=height)
+        from IPython.display import HTML
+        from meshcat.visualizer import srcdoc_escape
+
+        return HTML(f'<div style="height:{height}px;width:100%"><iframe srcdoc="{srcdoc_escape(self.html())}" '
+                    'style="width:100%;height:100%;border:none"></iframe></div>')
+
+    def close(self) -> None:
+        """Stop the meshcat server this viewer started (a user's server keeps running)."""
+        if self.server is not None:
+            self.server.stop()
+            self.server = None
+
+    def __enter__(self) -> "PickViewer":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _translation(pose) -> np.ndarray:
+    return np.asarray(pose.translation if hasattr(pose, "translation") else np.asarray(pose)[:3, 3], float)
