@@ -18,7 +18,8 @@ d1 (finest decoder), d2, …, d6, and the bridge map. No sigmoid inside.
 Lite options (documented deviations for CPU speed): ``width`` scales every channel count;
 ``stem_stride`` = 2 or 4 makes the input conv strided so the whole network (refine module
 included) runs at 1/stem_stride resolution and only the logits are resized to the input;
-``blocks`` changes the BasicBlocks per encoder stage; ``refine_channels`` sets the RRM width.
+``blocks`` changes the BasicBlocks per encoder stage; ``refine_channels`` sets the RRM width;
+``max_channels`` caps every channel count.
 """
 
 from __future__ import annotations
@@ -74,6 +75,8 @@ class BASNet(nn.Module):
         refine_downsample: "pool" (BASNet) or "hwd" (SPECNet).
         refine_dynamic: dynamic convs in the RRM's transition convs (SPECNet).
         num_kernels: K of the dynamic convolutions.
+        max_channels: cap on every (scaled) channel count (lite: keeps the deep 1/8–1/32
+            stages, which hold most parameters, small while the shallow ones stay wider).
     """
 
     name = "basnet"
@@ -82,7 +85,7 @@ class BASNet(nn.Module):
                  blocks: Sequence[int] = RESNET34_BLOCKS, refine_channels: int | None = None,
                  bridge_conv: str = "plain", decoder_attention: str | None = None,
                  refine_downsample: str = "pool", refine_dynamic: bool = False,
-                 num_kernels: int = 4):
+                 num_kernels: int = 4, max_channels: int | None = None):
         super().__init__()
         if not width > 0:
             raise ValueError(f"width must be > 0, got {width}")
@@ -98,9 +101,10 @@ class BASNet(nn.Module):
             stem_stride=stem_stride, blocks=list(blocks), refine_channels=refine_channels,
             bridge_conv=bridge_conv, decoder_attention=decoder_attention,
             refine_downsample=refine_downsample, refine_dynamic=refine_dynamic,
-            num_kernels=num_kernels)
+            num_kernels=num_kernels, max_channels=max_channels)
 
-        c = [scale_channels(ch, width) for ch in (64, 64, 128, 256, 512, 512, 512)]
+        cap = max_channels if max_channels is not None else 1 << 30
+        c = [min(cap, scale_channels(ch, width)) for ch in (64, 64, 128, 256, 512, 512, 512)]
         stem_ch, enc = c[0], c[1:]  # enc[i] = channels of encoder stage i+1
 
         # ---- encoder

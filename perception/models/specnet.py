@@ -7,7 +7,7 @@ Differences to BASNet, all switches of :class:`~perception.models.basnet.BASNet`
 * refine module: Haar wavelet downsampling (HWD) instead of its 4 max poolings, dynamic convs in
   its transition convs (input conv and bridge conv).
 
-``specnet_lite`` is the CPU variant the project trains and ships: width 0.25, stem_stride 2
+``specnet_lite`` is the CPU variant the project trains and ships: width 0.125, stem_stride 2
 (the network runs at half resolution; outputs are still resized to the input size).
 """
 
@@ -20,7 +20,7 @@ from .basnet import BASNet
 
 SPECNET_OPTIONS: dict[str, Any] = dict(bridge_conv="dynamic", decoder_attention="ese",
                                        refine_downsample="hwd", refine_dynamic=True)
-LITE_OPTIONS: dict[str, Any] = dict(width=0.25, stem_stride=2)
+LITE_OPTIONS: dict[str, Any] = dict(width=0.125, stem_stride=2)
 
 
 class SPECNet(BASNet):
@@ -35,7 +35,7 @@ class SPECNet(BASNet):
 
 
 class SPECNetLite(SPECNet):
-    """SPECNet with the lite defaults (width 0.25, stem_stride 2); still overridable."""
+    """SPECNet with the lite defaults (width 0.125, stem_stride 2); still overridable."""
 
     name = "specnet_lite"
 
