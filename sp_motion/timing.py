@@ -8,13 +8,18 @@ acceleration limits (and an optional Cartesian TCP speed cap), and returns a
 parametrization (``ParametrizeConstAccel``; the default spline re-fit overshoots the
 acceleration limit by ~10 %).
 
-Between gridpoints the constraints are only met approximately, so the limits handed to toppra
-are scaled by ``safety`` and the result is checked densely against the true limits; if it
-fails, the grid is refined (twice at most) before a :class:`TimingError` is raised.
+toppra enforces the constraints at the gridpoints only.  So the limits handed to it are scaled
+by ``safety`` and the result is checked densely (CHECK_SAMPLES per grid interval) against
+``1 - (1 - safety)/2`` of the true limits; offending grid intervals are split (MAX_REFINEMENTS
+rounds), and if the check still fails the piece is slowed down uniformly (exact: scaling the
+path speed by λ scales qd by λ and qdd by λ²).  Straight 2-waypoint lines get the analytic
+trapezoid switch points as gridpoints, which makes them exactly time-optimal.
 toppra is imported on first use (it pulls matplotlib, ~0.8 s).
 """
 
 from __future__ import annotations
+
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -25,9 +30,9 @@ from .trajectory import TimedPath, hold
 #: Consecutive waypoints closer than this (rad, max-norm) are duplicates and dropped.
 DUPLICATE_TOL = 1e-9
 #: Default number of gridpoints, and the minimum per waypoint interval.
-DEFAULT_GRIDPOINTS = 100
+DEFAULT_GRIDPOINTS = 60
 MIN_POINTS_PER_INTERVAL = 2
-#: Grid refinements tried when the dense check fails (each doubles the grid).
+#: Rounds of splitting the grid intervals that fail the dense check.
 MAX_REFINEMENTS = 2
 #: Samples per grid interval in the dense post-check.
 CHECK_SAMPLES = 4
@@ -43,9 +48,9 @@ def _lazy_toppra():
         import logging
 
         import toppra
-        import toppra.algorithm
         import toppra.constraint as tc
         from toppra.constants import JVEL_MAXSD
+        from toppra.solverwrapper.cy_seidel_solverwrapper import seidelWrapper
 
         # toppra logs a warning per failed forward step; our TimingError carries the message.
         logging.getLogger("toppra").setLevel(logging.ERROR)
@@ -76,7 +81,8 @@ def _lazy_toppra():
                 xbound[:, 1] = np.minimum(sd_max, JVEL_MAXSD) ** 2
                 return None, None, None, None, None, None, xbound
 
-        _toppra = (toppra, tc, toppra.algorithm, PathSpeedConstraint)
+        _toppra = SimpleNamespace(toppra=toppra, constraint=tc, seidel=seidelWrapper,
+                                  PathSpeedConstraint=PathSpeedConstraint)
     return _toppra
 
 
@@ -85,7 +91,7 @@ def _joint_constraints(limits: JointLimits, safety: float):
     key = (limits.qd_max.tobytes(), limits.qdd_max.tobytes(), float(safety))
     cons = _constraint_cache.get(key)
     if cons is None:
-        _, tc, _, _ = _lazy_toppra()
+        tc = _lazy_toppra().constraint
         vel = tc.JointVelocityConstraint(limits.qd_max * safety)
         acc = tc.JointAccelerationConstraint(
             limits.qdd_max * safety, discretization_scheme=tc.DiscretizationType.Interpolation)
@@ -195,8 +201,8 @@ def time_path(waypoints, limits: JointLimits, *, path_points=None, path_speed_ma
         return hold(wp[0], 0.0)
     s = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(wp, axis=0), axis=1))))
 
-    toppra, tc, algo, PathSpeedConstraint = _lazy_toppra()
-    path = toppra.SplineInterpolator(s, wp)
+    T = _lazy_toppra()
+    path = T.toppra.SplineInterpolator(s, wp)
     constraints = list(_joint_constraints(limits, safety))
     arc = None
     if path_speed_max is not None:
@@ -206,7 +212,7 @@ def time_path(waypoints, limits: JointLimits, *, path_points=None, path_speed_ma
         c = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(pp, axis=0), axis=1))))
         arc = CubicSpline(s, c) if c[-1] > 0 else None
         if arc is not None:
-            constraints.append(PathSpeedConstraint(arc, float(path_speed_max) * safety))
+            constraints.append(T.PathSpeedConstraint(arc, float(path_speed_max) * safety))
 
     if len(wp) == 2:
         # Straight joint-space line: q'' = 0, so the time-optimal profile is a trapezoid whose
@@ -222,7 +228,7 @@ def time_path(waypoints, limits: JointLimits, *, path_points=None, path_speed_ma
     # and the limits, so the 1 kHz samples between check points keep a margin.
     target = 1.0 - 0.5 * (1.0 - float(safety))
     for attempt in range(MAX_REFINEMENTS + 1):
-        piece = _solve(algo, constraints, path, wp, s, grid)
+        piece = _solve(constraints, path, wp, s, grid)
         ratios, q_bad = _dense_ratios(piece, limits, arc, path_speed_max)
         if q_bad is not None:
             raise TimingError(f"the interpolated path leaves the position limits between waypoints "
@@ -243,20 +249,68 @@ def time_path(waypoints, limits: JointLimits, *, path_points=None, path_speed_ma
     return TimedPath(wp, s, path.cspl, piece.gridpoints, piece.sd * lam)
 
 
-def _solve(algo, constraints, path, wp, s, grid) -> TimedPath:
-    """One toppra run on ``grid``: rest-to-rest path speeds -> TimedPath."""
-    inst = algo.TOPPRA(constraints, path, gridpoints=grid, solver_wrapper="seidel",
-                       parametrizer="ParametrizeConstAccel")
-    _sdd, sd, _ = inst.compute_parameterization(0.0, 0.0)
-    if sd is None or not np.all(np.isfinite(sd)):
+def _solve(constraints, path, wp, s, grid) -> TimedPath:
+    """One TOPP-RA run on ``grid``: rest-to-rest path speeds -> TimedPath."""
+    solver = _lazy_toppra().seidel(constraints, path, grid, solve_lp1d=True)
+    sd = _topp_ra_passes(solver, len(grid) - 1)
+    if sd is None:
         raise TimingError(f"toppra could not time the path ({len(wp)} waypoints, length "
-                          f"{s[-1]:.4g} rad): {inst.problem_data.return_code.value}")
-    sd = np.maximum(sd, 0.0)
+                          f"{s[-1]:.4g} rad): not controllable or numerically ill-conditioned")
     sd[0] = sd[-1] = 0.0
     try:
         return TimedPath(wp, s, path.cspl, grid, sd)
-    except Exception as exc:  # degenerate time law from toppra
+    except Exception as exc:  # degenerate time law
         raise TimingError(f"toppra returned an unusable time law: {exc}") from None
+
+
+def _topp_ra_passes(solver, n: int) -> np.ndarray | None:
+    """TOPP-RA's backward (controllable sets) and greedy forward pass with sd = 0 at both ends.
+
+    Same algorithm, same seidel LPs and same numerical safeguards (0.9999 back-off, up to
+    MAX_TRIES retries) as toppra's ``TOPPRA.compute_parameterization`` -- a test checks the
+    result is identical -- but without its per-stage array allocations and logging, which cost
+    ~2.5x the LP solves themselves.  Returns path speeds sd (n+1,) or None if infeasible.
+    """
+    from toppra.constants import MAX_TRIES, TINY
+
+    nan = float("nan")
+    deltas = solver.get_deltas()
+    solve = solver.solve_stagewise_optim
+    K = np.zeros((n + 1, 2))  # controllable sets of x = sd^2; K[n] = [0, 0] (rest at the end)
+    g_up = np.array([1e-9, -1.0])
+    g_lo = -g_up
+    solver.setup_solver()
+    try:
+        for i in range(n - 1, -1, -1):
+            lo, hi = K[i + 1, 0], K[i + 1, 1]
+            x_up = solve(i, None, g_up, nan, nan, lo, hi)[1]
+            x_lo = solve(i, None, g_lo, nan, nan, lo, hi)[1]
+            if not (x_up == x_up and x_lo == x_lo):  # NaN: uncontrollable
+                return None
+            K[i, 0] = x_lo if x_lo > 0.0 else 0.0
+            K[i, 1] = x_up
+        if K[0, 0] > 1e-5:  # cannot start at rest (toppra's SMALL)
+            return None
+        x = np.zeros(n + 1)
+        g = np.array([0.0, -1.0])
+        i = tries = 0
+        while i < n:
+            g[0] = -2.0 * deltas[i]
+            u = solve(i, None, g, x[i], x[i], K[i + 1, 0], K[i + 1, 1])[0]
+            if u != u:
+                if tries >= MAX_TRIES:
+                    return None
+                x[i] = max(x[i] - TINY, 0.999 * x[i])
+                tries += 1
+                continue
+            tries = 0
+            x_next = x[i] + 2.0 * deltas[i] * u
+            x_next = max(x_next - TINY, 0.9999 * x_next)
+            x[i + 1] = min(K[i + 1, 1], max(K[i + 1, 0], x_next))
+            i += 1
+    finally:
+        solver.close_solver()
+    return np.sqrt(np.maximum(x, 0.0))
 
 
 def _dense_ratios(piece: TimedPath, limits: JointLimits, arc, path_speed_max):

@@ -123,8 +123,8 @@ class TimedPath:
         return self.waypoints[-1].copy()
 
     def path_position(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Path coordinate and its derivatives (s, sd, sdd) at times ``t`` (array, s)."""
-        t = np.asarray(t, dtype=float)
+        """Path coordinate and its derivatives (s, sd, sdd) at times ``t`` (s), as 1-D arrays."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
         if self._q is None or self.t_grid.size < 2:
             z = np.zeros_like(t)
             return z, z.copy(), z.copy()
@@ -139,6 +139,7 @@ class TimedPath:
         sd = np.where(outside, 0.0, np.maximum(sd, 0.0))
         u = np.where(outside, 0.0, u)
         s = np.clip(s, self.gridpoints[0], self.gridpoints[-1])
+        s[t >= self.t_grid[-1]] = self.gridpoints[-1]  # exactly at the end, not round-off short
         return s, sd, u
 
     def sample(self, t):

@@ -201,3 +201,25 @@ def test_importing_timing_does_not_import_toppra():
     code = "import sys, sp_motion.timing, sp_motion.trajectory; print('toppra' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_passes_equal_toppra_compute_parameterization():
+    """Our lean driver of toppra's seidel LPs gives exactly toppra's own TOPPRA result."""
+    import toppra
+    import toppra.algorithm
+
+    from sp_motion import timing
+
+    rng = np.random.default_rng(6)
+    lim = random_limits(rng)
+    wp = random_path(rng, "smooth")
+    s = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(wp, axis=0), axis=1))))
+    path = toppra.SplineInterpolator(s, wp)
+    grid = np.linspace(0.0, s[-1], 80)
+    cons = list(timing._joint_constraints(lim, 0.98))
+    inst = toppra.algorithm.TOPPRA(cons, path, gridpoints=grid, solver_wrapper="seidel",
+                                   parametrizer="ParametrizeConstAccel")
+    _, sd_ref, _ = inst.compute_parameterization(0.0, 0.0)
+    solver = timing._lazy_toppra().seidel(cons, path, grid, solve_lp1d=True)
+    sd = timing._topp_ra_passes(solver, len(grid) - 1)
+    np.testing.assert_array_equal(sd, sd_ref)
