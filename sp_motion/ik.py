@@ -75,11 +75,12 @@ class IKSolver:
         max_iters: QP steps per seed.
         posture_weight / posture_iters: weight of the posture task and how many steps it is on.
         dt: if given, placo's velocity limits bound each step to |dq| ≤ qd_max · dt.
+        limit_margin: solutions keep this distance (rad) from the joint limits.
     """
 
     def __init__(self, robot: Robot, *, pos_tol: float = 1e-4, rot_tol: float = math.radians(0.1),
                  max_iters: int = 40, posture_weight: float = 1e-3, posture_iters: int = 6,
-                 dt: float | None = None):
+                 dt: float | None = None, limit_margin: float = 0.01):
         import placo
 
         self.robot = robot
@@ -87,6 +88,13 @@ class IKSolver:
         self.max_iters, self.posture_iters = int(max_iters), int(posture_iters)
         self.posture_weight = float(posture_weight)
         self._pr = robot.placo_robot()
+        # Solutions stay limit_margin (rad) inside the joint ranges: the timing spline through
+        # waypoints that sit exactly on a limit would overshoot it between them.
+        lim = robot.limits
+        m = np.minimum(float(limit_margin), 0.25 * (lim.q_max - lim.q_min))
+        self.q_lower, self.q_upper = lim.q_min + m, lim.q_max - m
+        for name, lo, hi in zip(robot.joint_names, self.q_lower, self.q_upper):
+            self._pr.set_joint_limits(name, float(lo), float(hi))
         self._solver = placo.KinematicsSolver(self._pr)
         self._solver.mask_fbase(True)
         self._solver.enable_joint_limits(True)
@@ -114,8 +122,7 @@ class IKSolver:
     def solve(self, target: pin.SE3, seed, posture=None, *, max_iters: int | None = None,
               posture_iters: int | None = None, seed_index: int = 0) -> IKResult:
         """Run IK from one ``seed`` (clipped into the limits); never raises for non-convergence."""
-        lim = self.robot.limits
-        q0 = np.clip(np.asarray(seed, dtype=float).reshape(self.robot.nq), lim.q_min, lim.q_max)
+        q0 = np.clip(np.asarray(seed, dtype=float).reshape(self.robot.nq), self.q_lower, self.q_upper)
         post = q0 if posture is None else np.asarray(posture, dtype=float)
         self._posture.set_joints({n: float(v) for n, v in zip(self.robot.joint_names, post)})
         n_post = self.posture_iters if posture_iters is None else int(posture_iters)
@@ -143,7 +150,7 @@ class IKSolver:
             dp, dr = pose_error(pr.get_T_world_frame(self._tcp_index), target)
         q = self._get_q()
         # the QP keeps q inside the limits; clip the last ulp so consumers' strict checks pass
-        q = np.clip(q, lim.q_min, lim.q_max)
+        q = np.clip(q, self.q_lower, self.q_upper)
         return IKResult(q, dp, dr, it, seed_index, dp <= self.pos_tol and dr <= self.rot_tol)
 
     def solve_many(self, target: pin.SE3, seeds, posture=None, *, what: str = "target") -> IKResult:

@@ -306,12 +306,13 @@ class PickPlanner:
             worst = contacts[0] if contacts else "margin"
             raise CollisionError(f"{what} collides at waypoint {k}/{len(qs) - 1}: {worst}")
 
-    def _transfer(self, q_start: np.ndarray, q_pre: np.ndarray) -> np.ndarray:
-        """Joint-space transfer waypoints: straight, or via home if the straight one collides."""
+    def _transfer(self, q_start: np.ndarray, q_pre: np.ndarray) -> list[np.ndarray]:
+        """Joint-space transfer legs (each (2, nq), timed rest-to-rest): the straight line, or
+        start → home → pre-grasp if the straight one collides."""
         step = self.config.transfer_check_step
         try:
             self._collision_free(interpolate_joint_path(q_start, q_pre, step), "transfer")
-            return np.array([q_start, q_pre])
+            return [np.array([q_start, q_pre])]
         except CollisionError as direct:
             if not self.config.transfer_via_home:
                 raise
@@ -321,7 +322,7 @@ class PickPlanner:
                 self._collision_free(interpolate_joint_path(home, q_pre, step), "transfer from home")
             except CollisionError:
                 raise direct from None
-            return np.array([q_start, home, q_pre])
+            return [np.array([q_start, home]), np.array([home, q_pre])]
 
     def _candidate_ik(self, cand: GraspCandidate, q_start: np.ndarray, seeds) -> tuple[float, np.ndarray, float]:
         """Pre-grasp IK at the longest feasible approach distance: (distance, q_pre, cost)."""
@@ -369,7 +370,7 @@ class PickPlanner:
 
         t = time.perf_counter()
         lim, gp, sf = self.timing_limits, c.timing_gridpoints, c.timing_safety
-        pieces = [("transfer", time_path(transfer, lim, gridpoints=gp, safety=sf))]
+        pieces = [("transfer", time_path(leg, lim, gridpoints=gp, safety=sf)) for leg in transfer]
         for name in ("approach", "lift", "retreat"):
             if name not in lines:
                 if name == "lift":
@@ -385,7 +386,8 @@ class PickPlanner:
         seg = {s.name: s for s in traj.segments}
         events = [GripperEvent(0.0, "open", self._open_width()),
                   GripperEvent(seg["grasp"].t_start, "close", self._grip_width())]
-        waypoints = {"transfer": transfer, **{k: v.q for k, v in lines.items()}}
+        waypoints = {"transfer": np.vstack([transfer[0], *[leg[1:] for leg in transfer[1:]]]),
+                     **{k: v.q for k, v in lines.items()}}
         return traj, events, poses, waypoints
 
     def _open_width(self) -> float:

@@ -1,0 +1,240 @@
+"""plan_pick end to end: every robot over the demo bed, limits and straight lines at 1 kHz, FK at
+the grasp, candidate choice (flip), MTC-like approach shortening, typed failures, files."""
+
+import json
+import math
+import re
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from sp_motion import Grasp, PlanConfig, plan_pick
+from sp_motion.cartesian import distance_to_segment
+from sp_motion.errors import (InputError, NoFeasibleCandidateError, StartStateError,
+                              UnreachableError)
+from sp_motion.export import read_plan_json
+from sp_motion.ik import pose_error
+from sp_motion.plan import PickPlanner
+from sp_motion.robot import load_robot
+
+DT = 1e-3
+
+
+def _tcp(robot, q):
+    data = robot.data()
+    out = np.empty((len(q), 4, 4))
+    for k, qk in enumerate(q):
+        pin.framesForwardKinematics(robot.model, data, qk)
+        out[k] = data.oMf[robot.tcp_frame_id].homogeneous
+    return out
+
+
+def _check_limits_1khz(plan):
+    lim = plan.robot.limits
+    t, q, qd, qdd = plan.trajectory.sample_uniform(DT)
+    assert np.all(np.diff(t) > 0) and t[-1] >= plan.duration - DT
+    assert np.all(q >= lim.q_min - 1e-9) and np.all(q <= lim.q_max + 1e-9)
+    assert np.all(np.abs(qd) <= lim.qd_max * (1 + 1e-6))
+    assert np.all(np.abs(qdd) <= lim.qdd_max * (1 + 1e-6))
+    # velocities are consistent with the positions (no hidden jumps)
+    fd = np.diff(q, axis=0) / np.diff(t)[:, None]
+    mid = 0.5 * (qd[1:] + qd[:-1])
+    assert np.max(np.abs(fd - mid)) < 0.01 * lim.qd_max.max()
+    np.testing.assert_allclose(qd[0], 0, atol=1e-9)
+    np.testing.assert_allclose(qd[-1], 0, atol=1e-9)
+    return t, q, qd, qdd
+
+
+@pytest.mark.parametrize("name", ["fr3", "panda", "ur5"])
+def test_every_robot_plans_the_demo_bed(name):
+    """Top-down picks over the demo bed (x 0.35–0.65, y ±0.2, z 0.02–0.05) from home, checked at 1 kHz."""
+    robot = load_robot(name)
+    rng = np.random.default_rng(7)
+    for x in (0.35, 0.5, 0.65):
+        for y in (-0.2, 0.0, 0.2):
+            th = rng.uniform(0, math.pi)
+            g = Grasp([x, y, rng.uniform(0.02, 0.05)], [math.cos(th), math.sin(th), 0.0], width=0.05)
+            plan = plan_pick(robot, g)
+            assert [s.name for s in plan.segments] in (
+                ["transfer", "approach", "grasp", "lift"],
+                ["transfer", "transfer", "approach", "grasp", "lift"])
+            _check_limits_1khz(plan)
+            assert plan.validation is not None
+            assert plan.approach_distance_used == pytest.approx(0.10)
+
+
+def test_grasp_fk_round_trip_gripper_and_segments():
+    robot = load_robot("fr3")
+    g = Grasp([0.55, -0.1, 0.03], [1.0, 0.4, 0.0], width=0.045)
+    plan = plan_pick(robot, g)
+    seg = {s.name: s for s in plan.segments}
+    # at the grasp the TCP is at the grasp point with closing axis ⟂ object axis, at rest
+    q_g, qd_g, _ = plan.trajectory.sample(np.array([seg["grasp"].t_start, seg["grasp"].t_end - 1e-9]))
+    for q in q_g:
+        T = robot.fk(q)
+        dp, dr = pose_error(T, plan.poses["grasp"])
+        assert dp <= 1e-4 and dr <= math.radians(0.1)
+        np.testing.assert_allclose(T.translation, g.point, atol=1e-4)
+        assert abs(T.rotation[:, 1] @ g.axis) < 2e-3
+        assert T.rotation[:, 2] @ [0, 0, -1] > 0.9999
+    np.testing.assert_allclose(qd_g, 0, atol=1e-12)
+    np.testing.assert_allclose(q_g[0], q_g[1], atol=1e-12)
+    # start at q_start, end at the lift pose
+    np.testing.assert_allclose(plan.trajectory.sample(0.0)[0], robot.q_home, atol=1e-12)
+    T_end = robot.fk(plan.trajectory.sample(plan.duration)[0])
+    np.testing.assert_allclose(T_end.translation, g.point + [0, 0, 0.15], atol=1e-4)
+    # gripper: open to width + margin before anything moves, close when the grasp starts
+    (o, c) = plan.gripper
+    assert (o.action, o.t, o.width) == ("open", 0.0, pytest.approx(0.065))
+    assert c.action == "close" and c.t == pytest.approx(seg["grasp"].t_start)
+    assert c.width == pytest.approx(0.04)
+    assert seg["grasp"].t_end - seg["grasp"].t_start >= 0.1
+    # pre-grasp 10 cm back along the approach
+    np.testing.assert_allclose(plan.poses["pregrasp"].translation, g.point + [0, 0, 0.10], atol=1e-12)
+    assert set(plan.timing_ms) >= {"ik", "cartesian", "collision", "timing", "validation", "total"}
+    s = plan.summary()
+    assert "fr3" in s and "approach" in s and "planning time" in s
+
+
+@pytest.mark.parametrize("name", ["fr3", "ur5"])
+def test_approach_and_lift_are_straight_at_1khz(name):
+    robot = load_robot(name)
+    g = Grasp([0.45, 0.15, 0.04], [0.3, 1.0, 0.0])
+    cfg = PlanConfig(retreat=[0.0, -0.1, 0.0], cartesian_speed=0.2)
+    plan = plan_pick(robot, g, config=cfg)
+    t, q, _, _ = _check_limits_1khz(plan)
+    T = _tcp(robot, q)
+    lines = {"approach": ("pregrasp", "grasp"), "lift": ("grasp", "lift"), "retreat": ("lift", "retreat")}
+    for s in plan.segments:
+        if s.name not in lines:
+            continue
+        a, b = (plan.poses[k].translation for k in lines[s.name])
+        m = (t >= s.t_start) & (t <= s.t_end)
+        dev = distance_to_segment(T[m, :3, 3], a, b)
+        assert dev.max() <= 1e-3, f"{s.name}: {dev.max() * 1e3:.3f} mm off the line"
+        speed = np.linalg.norm(np.diff(T[m, :3, 3], axis=0), axis=1) / DT
+        assert speed.max() <= 0.2 * 1.02, f"{s.name}: TCP speed {speed.max():.3f} m/s"
+
+
+def _restricted_ur5(tmp_path):
+    """UR5 with one wrist branch and wrist 3 in ±1.2 rad: a top-down grasp and its 180° flip
+    cannot both be reached."""
+    src = load_robot("ur5").yaml_path.read_text()
+    src = re.sub(r"q_min: .*\n", "q_min:    [-1.5, -3.14159265, -3.14159265, -3.14159265, -3.14159265, -1.2]\n", src)
+    src = re.sub(r"q_max: .*\n", "q_max:    [ 1.5,  3.14159265,  3.14159265,  3.14159265,  0.0,  1.2]\n", src)
+    p = tmp_path / "ur5_restricted.yaml"
+    p.write_text(src.replace("name: ur5", "name: ur5_restricted"))
+    return load_robot(p)
+
+
+def test_symmetric_flip_chosen_when_the_other_is_infeasible(tmp_path):
+    robot = _restricted_ur5(tmp_path)
+    cfg = PlanConfig(tilt_offsets_deg=[])
+    for deg, chosen, failed in ((135.0, "flip", "nominal"), (30.0, "nominal", "flip")):
+        th = math.radians(deg)
+        g = Grasp([0.5, 0.0, 0.03], [math.cos(th), math.sin(th), 0.0])
+        plan = plan_pick(robot, g, config=cfg)
+        status = {c.name: c for c in plan.candidates}
+        assert plan.candidate.name == chosen and status[chosen].status == "chosen"
+        assert status[failed].status == "failed" and "unreachable" in status[failed].reason
+        assert plan.candidate.flip == (chosen == "flip")
+        q_g = plan.trajectory.sample(plan.segment("grasp").t_start)[0]
+        assert abs(robot.fk(q_g).rotation[:, 1] @ g.axis) < 2e-3
+
+
+def test_shorter_approach_accepted_down_to_min():
+    """Near the top of the workspace the 10 cm pre-grasp is out of reach: a shorter approach
+    (≥ min_approach_distance) is used and reported, like MTC's MoveRelative min/max."""
+    robot = load_robot("fr3")
+    g = Grasp([0.3, 0.0, 0.72], [1.0, 0.0, 0.0])
+    cfg = PlanConfig(lift_height=0.01, tilt_offsets_deg=[])
+    plan = plan_pick(robot, g, config=cfg)
+    assert 0.04 <= plan.approach_distance_used < 0.10
+    d = np.linalg.norm(plan.poses["pregrasp"].translation - plan.poses["grasp"].translation)
+    assert d == pytest.approx(plan.approach_distance_used)
+    assert f"approach {plan.approach_distance_used * 1e3:.0f} mm" in plan.summary()
+    with pytest.raises(UnreachableError):
+        plan_pick(robot, g, config=PlanConfig(lift_height=0.01, tilt_offsets_deg=[],
+                                              min_approach_distance=0.1))
+
+
+def test_typed_failures():
+    robot = load_robot("panda")
+    far = Grasp([1.6, 0.0, 0.03], [1, 0, 0])
+    with pytest.raises(NoFeasibleCandidateError) as ei:
+        plan_pick(robot, far)
+    assert isinstance(ei.value, UnreachableError)
+    assert ei.value.residual[0] > 0.5 and len(ei.value.reasons) == 6
+    assert "unreachable" in str(ei.value) and "\n" not in str(ei.value)
+    ok = Grasp([0.5, 0.0, 0.03], [1, 0, 0])
+    with pytest.raises(StartStateError, match="outside the joint limits"):
+        plan_pick(robot, ok, q_start=np.zeros(7))
+    q_low = robot.q_home.copy()
+    q_low[1], q_low[3] = 1.7, -0.1  # arm folded down into the soil
+    with pytest.raises(StartStateError, match="collision"):
+        plan_pick(robot, ok, q_start=q_low)
+    with pytest.raises(InputError, match="max opening"):
+        plan_pick(robot, Grasp([0.5, 0.0, 0.03], [1, 0, 0], width=0.12))
+    with pytest.raises(InputError, match="base frame"):
+        plan_pick(robot, Grasp([0.0, 0.0, 0.7], [1, 0, 0], frame="camera"))
+
+
+def test_scene_obstacle_blocks_and_is_reported():
+    """A box on the straight transfer / approach is seen by the planner's collision checker."""
+    robot = load_robot("fr3")
+    planner = PickPlanner(robot, PlanConfig(tilt_offsets_deg=[]))
+    g = Grasp([0.5, 0.0, 0.03], [1, 0, 0])
+    assert planner.plan(g).candidate is not None
+    planner.collision.add_box("crate", [0.3, 0.3, 0.1], pin.SE3(np.eye(3), np.array([0.5, 0.0, 0.1])))
+    with pytest.raises(NoFeasibleCandidateError, match="collision|collides"):
+        planner.plan(g)
+
+
+def test_json_csv_round_trip(tmp_path):
+    robot = load_robot("fr3")
+    plan = plan_pick(robot, Grasp([0.5, 0.1, 0.03], [1, 1, 0], width=0.05))
+    plan.to_json(tmp_path / "plan.json")
+    plan.to_csv(tmp_path / "plan.csv")
+    raw = json.loads((tmp_path / "plan.json").read_text())
+    assert raw["schema"] == "sp_motion.plan/1" and raw["robot"] == "fr3"
+    assert set(raw["poses"]) == {"pregrasp", "grasp", "lift"}
+    pf = read_plan_json(tmp_path / "plan.json")
+    t, q, qd, qdd = plan.trajectory.sample_uniform(1e-3)
+    np.testing.assert_array_equal(pf.t, t)
+    np.testing.assert_array_equal(pf.q, q)
+    np.testing.assert_array_equal(pf.qd, qd)
+    np.testing.assert_array_equal(pf.qdd, qdd)
+    assert pf.joint_names == robot.joint_names and pf.tcp_frame == "tcp"
+    assert [s.name for s in pf.segments] == [s.name for s in plan.segments]
+    assert [(e.action, e.width) for e in pf.gripper] == [(e.action, e.width) for e in plan.gripper]
+    np.testing.assert_allclose(pf.poses["grasp"], plan.poses["grasp"].homogeneous)
+    csv = np.loadtxt(tmp_path / "plan.csv", delimiter=",", skiprows=1)
+    assert csv.shape == (len(t), 1 + 3 * robot.nq)
+    np.testing.assert_allclose(csv[:, 1:1 + robot.nq], q)
+
+
+def test_plan_config_yaml_round_trip_and_validation(tmp_path):
+    cfg = PlanConfig(approach_distance=0.08, retreat=[0, 0.1, 0.05], yaw_offsets_deg=[10])
+    cfg.to_yaml(tmp_path / "plan.yaml")
+    back = PlanConfig.from_yaml(tmp_path / "plan.yaml")
+    assert back == cfg
+    for bad, match in (({"approach_distance": -0.1}, "approach_distance"),
+                       ({"min_approach_distance": 0.5}, "min_approach_distance"),
+                       ({"velocity_scaling": 1.5}, "velocity_scaling"),
+                       ({"approach_mode": "sideways"}, "approach_mode"),
+                       ({"retreat": [0, 0]}, "retreat"),
+                       ({"lift_height": float("nan")}, "lift_height"),
+                       ({"colour": "red"}, "unknown plan config keys")):
+        with pytest.raises(InputError, match=match):
+            PlanConfig.from_dict(bad)
+
+
+def test_velocity_scaling_slows_the_plan():
+    robot = load_robot("panda")
+    g = Grasp([0.5, -0.1, 0.03], [1, 0, 0])
+    fast = plan_pick(robot, g)
+    slow = plan_pick(robot, g, config=PlanConfig(velocity_scaling=0.5, acceleration_scaling=0.5))
+    assert slow.segment("transfer").duration > 1.4 * fast.segment("transfer").duration
+    _, _, qd, _ = slow.trajectory.sample_uniform(DT)
+    assert np.all(np.abs(qd) <= 0.5 * robot.limits.qd_max * (1 + 1e-6))
