@@ -119,8 +119,8 @@ def sample_clutter(rng: np.random.Generator, area: tuple[float, float, float, fl
         if p is None:
             continue
         v, f = stone_mesh(rng, rad)
-        grey = rng.uniform(0.35, 0.7)
-        tint = np.array([1.0, 0.95, 0.88]) if soil == "sandy" else np.array([1.0, 0.85, 0.75])
+        grey = rng.uniform(0.3, 0.6)
+        tint = np.array([1.0, 0.93, 0.82]) if soil == "sandy" else np.array([1.0, 0.82, 0.68])
         rgb = np.clip(grey * tint + rng.normal(0, 0.04, 3), 0, 1)
         sink = rng.uniform(0.1, 0.5) * v[:, 2].max()
         items.append(ClutterItem("stone", "mesh", np.array([p[0], p[1], -sink]),

@@ -231,7 +231,9 @@ def _place(rng, bed: _Bed, mesh: TuberMesh, region, cfg: SceneConfig, tid: int) 
         u = rng.random()
         mode = "touch" if u < cfg.touch_prob else "overlap" if u < cfg.touch_prob + cfg.overlap_prob else "free"
     x0, x1, y0, y1 = region
-    for _ in range(40):
+    for attempt in range(60):
+        if attempt == 30:
+            mode = "free"  # no room to touch / overlap: lie alone
         roll = rng.normal(0, 0.1)
         if mode == "free":
             yaw = rng.uniform(-np.pi, np.pi)
@@ -308,29 +310,31 @@ def _clip_triangles_above(V: np.ndarray, F: np.ndarray):
 
 
 def _silhouette(polys, T_cb: np.ndarray, K: dict, w: int, h: int, pad: int):
-    """Rasterized union of projected polygons on a canvas padded by ``pad`` pixels."""
-    canvas = np.zeros((h + 2 * pad, w + 2 * pad), np.uint8)
-    shift = 4
+    """Rasterized union of projected polygons on a canvas padded by ``pad`` pixels.
+
+    Rasterized at 2x and reduced by majority: OpenCV fills every pixel an edge touches, OpenGL
+    only pixels whose centre is covered; the supersampling removes that half-pixel bias."""
+    ss = 2
+    canvas = np.zeros(((h + 2 * pad) * ss, (w + 2 * pad) * ss), np.uint8)
+    shift = 3
     R, t = T_cb[:3, :3], T_cb[:3, 3]
     for group in polys:
         if not len(group):
             continue
         pc = group @ R.T + t  # (n, k, 3)
-        ok = np.all(pc[..., 2] > 1e-3, axis=1)
-        pc = pc[ok]
+        pc = pc[np.all(pc[..., 2] > 1e-3, axis=1)]
+        # Back faces of a closed (outward-wound) surface are hidden behind its front faces:
+        # skip them (camera at the origin of the camera frame). Halves the raster work.
+        n = np.cross(pc[:, 1] - pc[:, 0], pc[:, 2] - pc[:, 0])
+        pc = pc[np.einsum("ij,ij->i", n, pc[:, 0]) < 0]
+        # Sub-pixel j of pixel i has its centre at i - 1/4 + j/2, hence x_ss = 2 u + 1/2.
         uv = np.stack([K["fx"] * pc[..., 0] / pc[..., 2] + K["cx"] + pad,
-                       K["fy"] * pc[..., 1] / pc[..., 2] + K["cy"] + pad], -1)
-        if group.shape[1] == 3:
-            # Back faces of a closed surface are covered by its front faces: skip them.
-            d1, d2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
-            front = d1[:, 0] * d2[:, 1] - d2[:, 0] * d1[:, 1] >= 0
-            if front.sum() < len(front) // 3:  # winding reversed by the camera: keep the others
-                front = ~front
-            uv = uv[front]
+                       K["fy"] * pc[..., 1] / pc[..., 2] + K["cy"] + pad], -1) * ss + (ss - 1) / 2
         pts = np.round(uv * (1 << shift)).astype(np.int32)
         for p in pts:
             cv2.fillConvexPoly(canvas, p, 1, lineType=cv2.LINE_8, shift=shift)
-    return canvas.astype(bool)
+    H2, W2 = h + 2 * pad, w + 2 * pad
+    return canvas.reshape(H2, ss, W2, ss).sum(axis=(1, 3)) >= (ss * ss) // 2 + 1
 
 
 def _deproject(u: float, v: float, z: float, K: dict) -> np.ndarray:
@@ -599,3 +603,45 @@ def generate_dataset(out_dir: str | Path, n: int, seed: int = 0, width: int = 64
              "labelme": labelme, "meshes": meshes, "stems": stems, "shape_classes": dict(sorted(classes.items()))}
     (out / "index.json").write_text(json.dumps(index, indent=1) + "\n")
     return stems
+
+
+# The bundled demo scene (perception/assets/demo_scene): a few tubers, one bent, where the
+# arms can reach them (x 0.4-0.6 m, |y| <= 0.15 m in front of the base), mast camera.
+DEMO_CONFIG = SceneConfig(n_tubers=(4, 4), wrist_prob=0.0, tuber_region=(0.43, 0.57, -0.11, 0.11),
+                          touch_prob=0.3, overlap_prob=0.0, clutter_density=(0.8, 0.8),
+                          class_probs={"A": 0.6, "B": 0.2, "C": 0.2})
+DEMO_SEED = (2024, 0)
+
+
+def demo_ok(scene: Scene) -> bool:
+    """Demo scene requirements: 3-5 visible, reachable tubers incl. a bent one, no border cuts."""
+    ts = scene.gt["tubers"]
+    if not 3 <= len(ts) <= 5 or not any(t["curvature"] >= 1.05 for t in ts):
+        return False
+    for t in ts:
+        if t["pixel"] is None or t["touches_border"] or t["visible_fraction"] < 0.6:
+            return False
+        x, y, _ = t["point_base"]
+        if not (0.4 <= x <= 0.6 and -0.15 <= y <= 0.15):
+            return False
+    return True
+
+
+def write_demo_scene(out_dir: str | Path, seed: tuple[int, int] = DEMO_SEED) -> str:
+    """(Re)make the bundled demo scene: the first scene from ``seed`` on that passes demo_ok."""
+    base, i = seed
+    for k in range(i, i + 200):
+        scene = generate_scene((base, k), config=DEMO_CONFIG)
+        if demo_ok(scene):
+            break
+    else:
+        from sp_motion.errors import SceneError
+
+        raise SceneError("no demo scene found in 200 seeds")
+    stem = "00000"
+    write_scene(scene, out_dir, stem, labelme=True, meshes=True)
+    index = {"generator": GENERATOR, "seed": [base, k], "n": 1, "width": DEMO_CONFIG.width,
+             "height": DEMO_CONFIG.height, "labelme": True, "meshes": True, "stems": [stem],
+             "note": "made by perception.scenes.generate.write_demo_scene"}
+    (Path(out_dir) / "index.json").write_text(json.dumps(index, indent=1) + "\n")
+    return stem

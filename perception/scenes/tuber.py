@@ -78,12 +78,17 @@ def sample_spec(rng: np.random.Generator, target_class: str | None = None) -> Tu
     # (length range m, L/W range, curvature range) well inside each Table 4 region.
     if target_class == "A":
         length = rng.uniform(0.20, 0.28)
-        ratio = rng.uniform(2.2, 4.2)
         bent = rng.random()
-        # A third of the slender tubers are visibly bent; a few are banana-shaped so their
+        # A third of the slender tubers are visibly bent; a few are thin banana shapes whose
         # mask centroid falls outside the mask (the case seed 001's nearest-contour point is for).
-        curv = rng.uniform(1.0, 1.04) if bent < 0.65 else rng.uniform(1.05, 1.12) if bent < 0.88 \
-            else rng.uniform(1.18, 1.32)
+        if bent < 0.65:
+            curv, w_max = rng.uniform(1.0, 1.04), 0.085
+        elif bent < 0.88:
+            curv, w_max = rng.uniform(1.05, 1.12), 0.075
+        else:
+            curv, w_max = rng.uniform(1.18, 1.32), 0.058
+        width = rng.uniform(0.045, min(w_max, length / 2.3))
+        ratio = length / width
         bluntness = rng.uniform(0.4, 0.75)
     elif target_class == "B":
         length = rng.uniform(0.10, 0.15)
