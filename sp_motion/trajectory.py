@@ -253,9 +253,18 @@ class Trajectory:
         k = np.searchsorted(self._t0[1:], ts, side="right")
         after = k >= len(self._pieces)
         q[after] = self._pieces[-1].waypoints[-1]
-        for j in np.unique(k[~after & (ts >= 0.0)]):
-            m = k == j
-            q[m], qd[m], qdd[m] = self._pieces[j].sample(ts[m] - self._t0[j])
+        if ts.size > 1 and np.all(ts[1:] >= ts[:-1]):
+            # sorted times (sample_uniform): each piece owns one contiguous slice
+            bounds = np.searchsorted(k, np.arange(len(self._pieces) + 1), side="left")
+            first = int(np.searchsorted(ts, 0.0, side="left"))
+            for j in range(len(self._pieces)):
+                a, b = max(int(bounds[j]), first), int(bounds[j + 1])
+                if b > a:
+                    q[a:b], qd[a:b], qdd[a:b] = self._pieces[j].sample(ts[a:b] - self._t0[j])
+        else:
+            for j in np.unique(k[~after & (ts >= 0.0)]):
+                m = k == j
+                q[m], qd[m], qdd[m] = self._pieces[j].sample(ts[m] - self._t0[j])
         if scalar:
             return q[0], qd[0], qdd[0]
         return q, qd, qdd

@@ -83,6 +83,12 @@ def _fail(what: str, j: int, t: float, value: float, limit: float, names, unit: 
                           f"limit {limit:.6g} {unit}")
 
 
+def _colmax(a: np.ndarray) -> np.ndarray:
+    """Per-column max of an (M, nq) array; numpy's axis-0 reduce over a short inner axis is
+    ~10x slower than reducing a contiguous transposed copy."""
+    return np.ascontiguousarray(a.T).max(axis=1)
+
+
 def _first(mask: np.ndarray):
     k, j = np.argwhere(mask)[0]
     return int(k), int(j)
@@ -111,46 +117,52 @@ def validate_samples(t, q, qd, qdd, limits: JointLimits, *, joint_names=None,
     if dt <= 0 or np.any(np.abs(h[:-1] - dt) > 1e-9 + 1e-6 * dt) or not (0 < h[-1] <= dt * (1 + 1e-6) + 1e-9):
         raise ValidationError("sample times must be increasing and uniformly spaced")
 
-    # limits
-    lo, hi = limits.q_min - tol.q, limits.q_max + tol.q
-    bad = (q < lo) | (q > hi)
-    if bad.any():
-        k, j = _first(bad)
+    # Per-joint maxima first (one pass each, reused by the report); locate the first offending
+    # sample only when a check fails.
+    centre = 0.5 * (limits.q_max + limits.q_min)
+    half = 0.5 * (limits.q_max - limits.q_min)
+    q_ratio = _colmax(np.abs(q - centre)) / half
+    if np.any(q_ratio > 1.0 + tol.q / half):
+        lo, hi = limits.q_min - tol.q, limits.q_max + tol.q
+        k, j = _first((q < lo) | (q > hi))
         lim = limits.q_min[j] if q[k, j] < lo[j] else limits.q_max[j]
         _fail("position", j, t[k], q[k, j], lim, names, "rad")
-    for what, a, lim, unit in (("velocity", qd, limits.qd_max, "rad/s"),
-                               ("acceleration", qdd, limits.qdd_max, "rad/s²")):
-        bad = np.abs(a) > lim * (1 + tol.rel)
-        if bad.any():
-            k, j = _first(bad)
+    qd_ratio = _colmax(np.abs(qd)) / limits.qd_max
+    qdd_ratio = _colmax(np.abs(qdd)) / limits.qdd_max
+    for what, a, ratio, lim, unit in (("velocity", qd, qd_ratio, limits.qd_max, "rad/s"),
+                                      ("acceleration", qdd, qdd_ratio, limits.qdd_max, "rad/s²")):
+        if np.any(ratio > 1.0 + tol.rel):
+            k, j = _first(np.abs(a) > lim * (1 + tol.rel))
             _fail(what, j, t[k], a[k, j], lim[j], names, unit)
 
     # continuity
     dq = np.diff(q, axis=0)
-    step_max = h[:, None] * limits.qd_max * (1 + tol.rel) + tol.q
-    bad = np.abs(dq) > step_max
-    if bad.any():
-        k, j = _first(bad)
-        _fail("position jump", j, t[k], dq[k, j], step_max[k, j], names, "rad")
+    h_max = float(h.max())
+    step_max = h_max * limits.qd_max * (1 + tol.rel) + tol.q
+    if np.any(_colmax(np.abs(dq)) > step_max):
+        k, j = _first(np.abs(dq) > step_max)
+        _fail("position jump", j, t[k], dq[k, j], step_max[j], names, "rad")
 
     # finite-difference brackets
-    def bracket_excess(mean, a0, a1):
+    def bracket_excess(delta, a):
+        mean = delta / h[:, None]
+        a0, a1 = a[:-1], a[1:]
         return np.maximum(mean - np.maximum(a0, a1), np.minimum(a0, a1) - mean)
 
-    ev = bracket_excess(dq / h[:, None], qd[:-1], qd[1:])
     # qd may peak inside an interval: with |qdd| <= A the mean exceeds the end values by <= A·h/4
-    tol_v = tol.fd_vel * limits.qd_max + 0.25 * h.max() * limits.qdd_max * (1 + tol.rel)
-    bad = ev > tol_v
-    if bad.any():
-        k, j = _first(bad)
+    tol_v = tol.fd_vel * limits.qd_max + 0.25 * h_max * limits.qdd_max * (1 + tol.rel)
+    ev = bracket_excess(dq, qd)
+    ev_max = _colmax(ev)
+    if np.any(ev_max > tol_v):
+        k, j = _first(ev > tol_v)
         _fail("velocity inconsistent with positions: mean velocity - qd", j, t[k],
               ev[k, j], tol_v[j], names, "rad/s")
     dqd = np.diff(qd, axis=0)
-    ea = bracket_excess(dqd / h[:, None], qdd[:-1], qdd[1:])
+    ea = bracket_excess(dqd, qdd)
+    ea_max = _colmax(ea)
     tol_a = tol.fd_acc * limits.qdd_max
-    bad = ea > tol_a
-    if bad.any():
-        k, j = _first(bad)
+    if np.any(ea_max > tol_a):
+        k, j = _first(ea > tol_a)
         _fail("acceleration inconsistent with velocities: mean acceleration - qdd", j, t[k],
               ea[k, j], tol_a[j], names, "rad/s²")
 
@@ -162,16 +174,12 @@ def validate_samples(t, q, qd, qdd, limits: JointLimits, *, joint_names=None,
             _fail(f"velocity at the {where} (must be at rest)", j, t[k], qd[k, j], 0.0, names,
                   "rad/s")
 
-    centre = 0.5 * (limits.q_max + limits.q_min)
-    half = 0.5 * (limits.q_max - limits.q_min)
-    jerk = np.abs(np.diff(qdd, axis=0)) / h[:, None]
+    jerk = _colmax(np.abs(np.diff(qdd, axis=0))) / h_max
     return ValidationReport(
         n_samples=int(t.size), dt=dt, duration=float(t[-1] - t[0]),
-        q_ratio=np.max(np.abs(q - centre) / half, axis=0),
-        qd_ratio=np.max(np.abs(qd), axis=0) / limits.qd_max,
-        qdd_ratio=np.max(np.abs(qdd), axis=0) / limits.qdd_max,
-        qddd_ratio=np.max(jerk, axis=0) / limits.qddd_max,
-        fd_vel_error=float(max(ev.max(), 0.0)), fd_acc_error=float(max(ea.max(), 0.0)),
+        q_ratio=q_ratio, qd_ratio=qd_ratio, qdd_ratio=qdd_ratio,
+        qddd_ratio=jerk / limits.qddd_max,
+        fd_vel_error=float(max(ev_max.max(), 0.0)), fd_acc_error=float(max(ea_max.max(), 0.0)),
         joint_names=names)
 
 

@@ -115,3 +115,12 @@ def test_gripper_event_checks():
         GripperEvent(0.5, "squeeze", 0.03)
     with pytest.raises(InputError):
         GripperEvent(float("nan"), "open", 0.03)
+
+
+def test_unsorted_times_sample_like_sorted_ones():
+    pieces, _ = three_pieces()
+    traj = Trajectory.from_pieces(pieces)
+    t = np.random.default_rng(0).uniform(-0.2, traj.duration + 0.2, 400)
+    order = np.argsort(t)
+    for a, b in zip(traj.sample(t), traj.sample(t[order])):
+        np.testing.assert_array_equal(a[order], b)
