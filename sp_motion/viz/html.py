@@ -45,11 +45,27 @@ CAPTION_STYLE = ("position:fixed;left:8px;bottom:8px;max-width:60vw;padding:6px 
                  "border-radius:4px;pointer-events:none;white-space:pre-line;z-index:10")
 
 
-def finish_html(page: str, caption: str | None = None) -> str:
-    """meshcat's static page + the seek hook (+ an optional plain-text caption overlay)."""
+TARGET_SCRIPT = """
+<script>
+(function () {{
+  // Orbit target in the camera's y-up frame (world x, z, -y), as meshcat's controls expect.
+  viewer.controls.target.set({x:.6g}, {z:.6g}, {my:.6g});
+  viewer.controls.update();
+  viewer.set_dirty();
+}})();
+</script>
+"""
+
+
+def finish_html(page: str, caption: str | None = None, target=None) -> str:
+    """meshcat's static page + the seek hook (+ an orbit ``target`` in the base frame and a
+    plain-text caption overlay, both optional)."""
     if "</body>" not in page:
         raise VisualizationError("meshcat's static HTML has no </body>; cannot add the seek hook")
     extra = SEEK_SCRIPT
+    if target is not None:
+        x, y, z = (float(v) for v in target)
+        extra += TARGET_SCRIPT.format(x=x, z=z, my=-y)
     if caption:
         extra += f'<div id="sp-motion-caption" style="{CAPTION_STYLE}">{_html.escape(caption)}</div>\n'
     i = page.rindex("</body>")

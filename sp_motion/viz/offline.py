@@ -9,6 +9,7 @@ the file is byte-for-byte what ``Visualizer.static_html()`` returns from a real 
 from __future__ import annotations
 
 import meshcat
+import numpy as np
 import umsgpack
 from meshcat.servers.tree import SceneTree
 from meshcat.servers.zmqserver import ZMQWebSocketBridge
@@ -59,6 +60,36 @@ class OfflineWindow:
 
     def get_scene(self) -> str:
         return self._request([b"get_scene"]).decode("utf-8")
+
+    # --- inspection (tests, debugging): what a browser would be sent -------------------------
+    def _node(self, path: str):
+        node = self._bridge.tree
+        for part in [p for p in path.split("/") if p]:
+            if part not in node:
+                raise KeyError(f"no meshcat node {path!r}")
+            node = node[part]
+        return node
+
+    def transform(self, path: str) -> np.ndarray | None:
+        """The 4×4 last set on node ``path`` (e.g. "/meshcat/robot"), or None."""
+        data = self._node(path).transform
+        if data is None:
+            return None
+        return np.asarray(umsgpack.unpackb(data)["matrix"], dtype=float).reshape(4, 4).T
+
+    def object(self, path: str) -> dict | None:
+        """The decoded ``set_object`` command of node ``path``, or None."""
+        data = self._node(path).object
+        return None if data is None else umsgpack.unpackb(data)
+
+    def children(self, path: str) -> list[str]:
+        """Names of the child nodes of ``path``."""
+        return list(self._node(path).keys())
+
+    def animation(self) -> dict | None:
+        """The decoded last ``set_animation`` command, or None."""
+        data = self._bridge.tree.animation
+        return None if data is None else umsgpack.unpackb(data)
 
     def get_image(self):
         raise VisualizationError("an offline meshcat window has no browser to capture an image from")

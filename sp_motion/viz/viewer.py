@@ -10,7 +10,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import meshcat
-import meshcat.transformations as tf
 import numpy as np
 
 from ..errors import InputError
@@ -56,13 +55,16 @@ class PickViewer:
         self.set_view()
 
     # --- camera ------------------------------------------------------------------------------
-    def set_view(self, target=(0.42, -0.05, 0.18), eye=(1.2, -0.85, 0.75)) -> None:
-        """Orbit the viewer's camera around ``target`` from ``eye`` (base frame, metres)."""
-        target, eye = np.asarray(target, float), np.asarray(eye, float)
-        d = eye - target
-        self.vis["/Cameras/default"].set_transform(tf.translation_matrix(target))
-        # meshcat's camera sits in a y-up frame rotated +90° about x: (x, y, z)_world = (x, -z, y)
-        self.vis["/Cameras/default/rotated/<object>"].set_property("position", [d[0], d[2], -d[1]])
+    def set_view(self, eye=(1.05, -0.8, 0.7), target=(0.4, 0.0, 0.12)) -> None:
+        """Put the viewer's camera at ``eye`` looking at ``target`` (base frame, metres).
+
+        meshcat 0.3.2 has no command to move its orbit target (it stays at the world origin in
+        a live browser); the exported HTML sets it with a script (see :func:`finish_html`).
+        """
+        eye = np.asarray(eye, float).reshape(3)
+        self.view_target = np.asarray(target, float).reshape(3)
+        # The camera sits in a y-up frame rotated +90° about x: world (x, y, z) = local (x, -z, y).
+        self.vis["/Cameras/default/rotated/<object>"].set_property("position", [eye[0], eye[2], -eye[1]])
 
     # --- content -------------------------------------------------------------------------------
     def show_scene(self, scene: Scene, *, point_stride: int = 4, point_cloud: bool = True) -> dict:
@@ -134,7 +136,7 @@ class PickViewer:
 
     def html(self, caption: str | None = None) -> str:
         """The self-contained HTML page of the current scene (see :mod:`sp_motion.viz.html`)."""
-        return finish_html(self.vis.static_html(), caption)
+        return finish_html(self.vis.static_html(), caption, target=self.view_target)
 
     def save_html(self, path: str | Path, caption: str | None = None) -> Path:
         """Write :meth:`html` to ``path``; returns it."""
