@@ -6,8 +6,9 @@ scene's gt/*.json:
 
 - 3D grasp-point error: |point_camera − GT point_camera| (for the nearest-contour pixel on a bent
   tuber: GT point_nearest_camera), mm;
-- axis error: angle between axis_camera and the GT chord axis, up to sign, degrees
-  (fully visible tubers: a cut or occluded tuber's visible part has another axis);
+- axis error: angle between axis_camera and the GT chord axis, up to sign, degrees, on fully
+  visible elongated tubers ("n ax": GT L/W ≥ 1.2; a cut or occluded tuber's visible part has
+  another axis, and a compact near-round one has none);
 - shape class correct on fully visible tubers.
 
 Printed per shape class and per soil type. Targets (issue 3): median point error ≤ 3 mm,
@@ -78,6 +79,8 @@ def evaluate(scene_dir: Path, stems: list[str], masks: str = "instance", method:
                 continue
             d = owner.get(t["id"])
             rec = {"stem": stem, "id": t["id"], "soil": gt["soil"], "class": t["shape_class"],
+                   # a compact tuber (L/W < 1.2, round in view) has no meaningful axis
+                   "elongated": t["length_m"] >= 1.2 * t["width_m"],
                    "fully_visible": bool(t["fully_visible"]), "centroid_outside": bool(t["centroid_outside"]),
                    "detected": d is not None and d.reason is None,
                    "reason": None if d is None else d.reason}
@@ -108,11 +111,11 @@ def summarize(records: list[dict], key) -> list[dict]:
         det = [r for r in rs if r["detected"]]
         pe = [r["point_err_mm"] for r in det if r.get("point_err_mm") is not None]
         fv = [r for r in det if r["fully_visible"]]
-        ae = [r["axis_err_deg"] for r in fv]
+        ae = [r["axis_err_deg"] for r in fv if r["elongated"]]
         rows.append({"group": str(name), "n": len(rs), "detected": len(det),
                      "point_med": float(np.median(pe)) if pe else float("nan"),
                      "point_p90": float(np.percentile(pe, 90)) if pe else float("nan"),
-                     "n_fv": len(fv),
+                     "n_fv": len(fv), "n_axis": len(ae),
                      "axis_med": float(np.median(ae)) if ae else float("nan"),
                      "axis_p90": float(np.percentile(ae, 90)) if ae else float("nan"),
                      "len_med": float(np.median([abs(r["length_err_mm"]) for r in fv])) if fv else float("nan"),
@@ -123,11 +126,11 @@ def summarize(records: list[dict], key) -> list[dict]:
 
 def print_table(title: str, rows: list[dict]) -> None:
     print(f"\n{title}")
-    print(f"{'group':<14}{'n':>5}{'det':>5}{'pt med mm':>11}{'pt p90':>8}{'n fv':>6}{'axis med°':>10}"
+    print(f"{'group':<14}{'n':>5}{'det':>5}{'pt med mm':>11}{'pt p90':>8}{'n fv':>6}{'n ax':>6}{'axis med°':>10}"
           f"{'axis p90':>9}{'|dL| mm':>9}{'|dW| mm':>9}{'class ok':>9}")
     for r in rows:
         print(f"{r['group']:<14}{r['n']:>5}{r['detected']:>5}{r['point_med']:>11.2f}{r['point_p90']:>8.2f}"
-              f"{r['n_fv']:>6}{r['axis_med']:>10.2f}{r['axis_p90']:>9.2f}{r['len_med']:>9.1f}"
+              f"{r['n_fv']:>6}{r['n_axis']:>6}{r['axis_med']:>10.2f}{r['axis_p90']:>9.2f}{r['len_med']:>9.1f}"
               f"{r['wid_med']:>9.1f}{100 * r['class_acc']:>8.1f}%")
 
 
@@ -151,6 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--masks", choices=("instance", "binary"), default="instance")
     ap.add_argument("--method", default="centroid", choices=("centroid", "nearest-contour", "auto"))
     ap.add_argument("--axis", default="pca", choices=("pca", "hough"))
+    ap.add_argument("--axis3d", default="auto", choices=("auto", "centreline", "pca", "endpoints"))
     ap.add_argument("--json", type=Path, help="also write the per-tuber records here")
     args = ap.parse_args(argv)
     if args.scenes is None and not args.generate:
@@ -167,11 +171,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"generated {args.generate} scenes (seed {args.seed}) in {time.perf_counter() - t0:.0f} s")
     stems = json.loads((args.scenes / "index.json").read_text())["stems"]
     t0 = time.perf_counter()
-    recs = evaluate(args.scenes, stems, args.masks, args.method, args.axis)
+    recs = evaluate(args.scenes, stems, args.masks, args.method, args.axis, DetectConfig(axis3d=args.axis3d))
     dt = time.perf_counter() - t0
     print(f"machine: {machine()}")
-    print(f"{len(stems)} scenes from {args.scenes}, masks={args.masks}, method={args.method}, axis={args.axis}; "
+    print(f"{len(stems)} scenes from {args.scenes}, masks={args.masks}, method={args.method}, axis={args.axis}, "
+          f"axis3d={args.axis3d}; "
           f"detect {1e3 * dt / len(stems):.1f} ms/scene")
+    print("columns: n GT tubers with a visible pixel, det detected, pt 3D grasp-point error, n fv fully visible,\n"
+          "n ax fully visible and elongated (axis error), |dL| |dW| median abs length/width error (fv), class ok (fv)")
     print_table("per shape class (GT class)", summarize(recs, lambda r: r["class"]))
     print_table("per soil type", summarize(recs, lambda r: r["soil"]))
     missed = [r for r in recs if not r["detected"]]

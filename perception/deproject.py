@@ -163,3 +163,51 @@ def metric_width(camera: Camera, a_px: np.ndarray, b_px: np.ndarray, z_top: floa
     for _ in range(3):
         w = metric_length(camera, a_px, b_px, z_top + w / 2)
     return w
+
+
+def centreline_axis_3d(depth_m: np.ndarray, camera: Camera, inst: Instance2D, axis_px: np.ndarray,
+                       trim: float = 0.1) -> np.ndarray | None:
+    """3D axis as a line fit to the tuber's centre line, rebuilt from the mask and the depth.
+
+    For each 1-px slice across the 2D axis, the chord midpoint is on the projected centre line
+    and half the chord is the local radius r; the surface seen there, pushed r further along
+    the viewing ray, is a centre-line point (round cross-section). A fit to those points is
+    unbiased where the visible surface is not: a fat tuber seen obliquely shows a cap tilted
+    toward the camera, which tilts a PCA of its surface points by several degrees.
+    ``trim`` drops that fraction of the slices at each tip. None if < 6 slices have depth.
+    """
+    a = np.asarray(axis_px, dtype=float)
+    n = np.array([-a[1], a[0]])
+    x, y, w, h = inst.bbox
+    rows, cols = np.nonzero(inst.roi_mask)
+    uv = np.stack([cols + x, rows + y], axis=1).astype(float)
+    s = (uv - inst.centroid) @ a
+    t = (uv - inst.centroid) @ n
+    b = np.rint(s - s.min()).astype(int)
+    nb = int(b.max()) + 1
+    # Every bin holds pixels (s is contiguous over a connected region), except across gaps of
+    # a fragmented instance: those bins stay ±inf and are dropped by cnt below.
+    tmin = np.full(nb, np.inf)
+    tmax = np.full(nb, -np.inf)
+    np.minimum.at(tmin, b, t)
+    np.maximum.at(tmax, b, t)
+    with np.errstate(invalid="ignore"):
+        mid, chord = 0.5 * (tmin + tmax), tmax - tmin + 1.0
+    z = depth_m[rows + y, cols + x]
+    near = (np.abs(t - mid[b]) <= 1.5) & np.isfinite(z) & (inst.roi_raw[rows, cols] > 0)
+    cnt = np.bincount(b[near], minlength=nb)
+    zs = np.bincount(b[near], weights=z[near], minlength=nb) / np.maximum(cnt, 1)
+    k = np.arange(nb)
+    keep = (cnt >= 2) & (k >= trim * nb) & (k <= (1 - trim) * nb)
+    if keep.sum() < 6:
+        return None
+    sb = k[keep] + s.min()
+    px = inst.centroid + sb[:, None] * a + mid[keep][:, None] * n
+    P = camera.deproject(px, zs[keep])
+    f = np.sqrt(camera.fx * camera.fy)
+    r = 0.5 * chord[keep] * (zs[keep] / f)
+    r = r * (1 + r / zs[keep])  # the silhouette is at the centre line, r deeper than the top
+    C = P + r[:, None] * P / np.linalg.norm(P, axis=1, keepdims=True)
+    Q = C - C.mean(axis=0)
+    _, vecs = np.linalg.eigh(Q.T @ Q)
+    return vecs[:, 2]

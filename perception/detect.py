@@ -18,7 +18,7 @@ from sp_motion.errors import CheckpointError, ImageError, InputError
 from sp_motion.grasp import Grasp
 
 from .camera import Camera
-from .deproject import (depth_to_metres, endpoint_axis_3d, instance_points, metric_length,
+from .deproject import (centreline_axis_3d, depth_to_metres, endpoint_axis_3d, instance_points, metric_length,
                         metric_width, pca_axis_3d, valid_fraction, window_depth)
 from .geometry import (Instance2D, SplitConfig, analyze_mask, cross_section, hough_axis,
                        instances_from_labels, render_labels)
@@ -26,6 +26,7 @@ from .shape import classify_shape
 
 METHODS = ("centroid", "nearest-contour", "auto")
 AXES = ("pca", "hough")
+AXES_3D = ("auto", "centreline", "pca", "endpoints")
 
 
 @dataclass
@@ -38,8 +39,11 @@ class DetectConfig:
     window_half: half-size of the depth window at the grasp pixel (grows until
         ``min_valid_depth`` depths are found, up to ``max_window_half``).
     erode_px: mask erosion before the 3D PCA (drops mixed tuber/soil depths at the outline).
-    axis3d: "pca" (PCA of the deprojected mask points) or "endpoints" (deprojected ends of
-        the 2D axis); axis="hough" always uses end points along the Hough direction.
+    axis3d: "centreline" (line fit to centre-line points rebuilt from chord midpoints, depth
+        and the local radius), "pca" (PCA of the deprojected mask points), "endpoints"
+        (deprojected ends of the 2D axis), or "auto": centreline for slender outlines
+        (L ≥ 1.8 W in pixels: a long lever arm for the tilt), PCA for sturdy ones (more
+        points to average). axis="hough" always uses end points along the Hough direction.
     hough_source: "mask" (Canny on the instance mask) or "image" (Canny on the grey image,
         kept in a band around the instance outline).
     border_penalty: score factor for tubers cut by the image border (their length is unknown,
@@ -54,7 +58,7 @@ class DetectConfig:
     min_valid_depth: int = 5
     max_window_half: int = 24
     erode_px: int = 2
-    axis3d: str = "pca"
+    axis3d: str = "auto"
     hough_source: str = "mask"
     border_penalty: float = 0.5
 
@@ -205,17 +209,25 @@ def _measure(det: Detection, depth_m: np.ndarray, camera: Camera, gray: np.ndarr
     length_plane = metric_length(camera, ends[0], ends[1], z_centre)
     ref = camera.deproject(pixel + a2, z) - D
     a3 = None
-    if det.axis_method == "pca" and cfg.axis3d == "pca":
+    how = cfg.axis3d
+    if how == "auto":
+        how = "centreline" if inst.length_px >= 1.8 * inst.width_px else "pca"
+    if det.axis_method == "pca" and how == "pca":
         pts = instance_points(depth_m, camera, inst, cfg.erode_px)
         a3 = pca_axis_3d(pts, ref, gate_m=0.5 * length_plane + det.width_m)
+    elif det.axis_method == "pca" and how == "centreline":
+        a3 = centreline_axis_3d(depth_m, camera, inst, a2)
+        if a3 is not None and a3 @ ref < 0:
+            a3 = -a3
     if a3 is None:
         a3 = endpoint_axis_3d(depth_m, camera, inst, pixel, a2, 0.5 * float(s.max() - s.min()), z)
         if a3 @ ref < 0:
             a3 = -a3
     det.axis_camera = a3
-    ray = D / np.linalg.norm(D)
-    # The image shows the axis foreshortened by the sine of its angle to the viewing ray.
-    det.length_m = length_plane / max(float(np.sqrt(max(1.0 - (a3 @ ray) ** 2, 0.0))), 0.5)
+    # length_plane reconstructs the tuber as if it lay parallel to the image plane; a segment
+    # along a3 seen from D projects (to first order) onto that plane as a3 − a3_z·D/D_z.
+    shrink = float(np.hypot(a3[0] - a3[2] * D[0] / D[2], a3[1] - a3[2] * D[1] / D[2]))
+    det.length_m = length_plane / max(shrink, 0.5)
     det.shape_class = ("unclassified" if inst.touches_border
                        else classify_shape(det.length_m, det.width_m))
     det.point_base = camera.to_base(D)
@@ -257,8 +269,8 @@ def detect(rgb: np.ndarray, depth: np.ndarray, camera: Camera, mask: np.ndarray 
         raise InputError(f"unknown axis method {axis!r}; choose one of {', '.join(AXES)}")
     if cfg.centroid not in ("moments", "contour-mean"):
         raise InputError(f"unknown centroid {cfg.centroid!r}; choose 'moments' or 'contour-mean'")
-    if cfg.axis3d not in ("pca", "endpoints"):
-        raise InputError(f"unknown 3D axis method {cfg.axis3d!r}; choose 'pca' or 'endpoints'")
+    if cfg.axis3d not in AXES_3D:
+        raise InputError(f"unknown 3D axis method {cfg.axis3d!r}; choose one of {', '.join(AXES_3D)}")
     rgb, depth = _check_inputs(rgb, depth, camera, mask, instances)
     depth_m = depth_to_metres(depth, camera)
     if instances is not None:

@@ -22,15 +22,15 @@ class SplitConfig:
 
     Two lobes are split when the neck between them is thinner than ``neck_ratio`` × the
     inscribed radius of each lobe; lobes with an inscribed radius below ``min_radius_px`` are
-    bumps of the outline, not tubers. Components whose solidity (area / convex hull area) is
-    at least ``solidity`` are taken as one tuber without a search.
+    bumps of the outline, not tubers. Components whose deepest convexity defect is shallower
+    than ``min_notch_px`` are taken as one tuber without a search.
     """
 
     enabled: bool = True
     neck_ratio: float = 0.6
     min_radius_px: float = 4.0
     levels: int = 10
-    solidity: float = 0.9
+    min_notch_px: float = 3.0
 
 
 @dataclass
@@ -127,9 +127,16 @@ def _split_component(comp: np.ndarray, cfg: SplitConfig) -> np.ndarray | None:
     return None
 
 
-def _solidity(contour: np.ndarray, area: float) -> float:
-    hull = cv2.convexHull(contour)
-    return float(area / max(cv2.contourArea(hull), 1.0))
+def _max_concavity(contour: np.ndarray) -> float:
+    """Deepest convexity defect of a contour (px); a touching pair always has a deep notch."""
+    if len(contour) < 4:
+        return 0.0
+    try:
+        hull = cv2.convexHull(contour, returnPoints=False)
+        defects = cv2.convexityDefects(contour, hull)
+    except cv2.error:  # non-monotonous hull of a self-touching outline: assume concave
+        return float("inf")
+    return 0.0 if defects is None else float(defects[:, 0, 3].max()) / 256.0
 
 
 def instance_geometry(inst_id: int, roi_raw: np.ndarray, bbox: tuple[int, int, int, int],
@@ -209,8 +216,8 @@ def analyze_mask(mask: np.ndarray, threshold: float = 0.5, min_area: int = 200,
             continue
         raw_roi = binary[y:y + h, x:x + w] & comp[1:-1, 1:-1]
         parts = None
-        # Convex blobs are single tubers; only concave ones (bent, or touching) are swept.
-        if split.enabled and _solidity(cnt, area) < split.solidity:
+        # Convex blobs are single tubers; only notched ones (bent, or touching) are swept.
+        if split.enabled and _max_concavity(cnt) >= split.min_notch_px:
             parts = _split_component(comp, split)
         pieces = [raw_roi] if parts is None else [
             raw_roi & (parts[1:-1, 1:-1] == k) for k in range(1, int(parts.max()) + 1)]
