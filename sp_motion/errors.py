@@ -119,3 +119,8 @@ class RobotFaultError(DriverError):
 # --- visualization ------------------------------------------------------------------------
 class VisualizationError(SpMotionError):
     """The meshcat server cannot be started/reached, or a scene cannot be drawn or exported."""
+
+
+# --- drivers (appended by the driver engineer) ---------------------------------------------
+class GripperError(DriverError):
+    """A gripper command failed (grasp not held, gripper unreachable, timeout)."""
