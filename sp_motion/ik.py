@@ -45,12 +45,19 @@ class IKResult:
 def pose_error(T_actual: pin.SE3 | np.ndarray, T_target: pin.SE3) -> tuple[float, float]:
     """(position error m, rotation error rad) between two ``world_T_tcp``."""
     M = T_actual.homogeneous if isinstance(T_actual, pin.SE3) else T_actual
-    dp = float(np.linalg.norm(M[:3, 3] - T_target.translation))
-    dR = M[:3, :3].T @ T_target.rotation
-    c = max(-1.0, min(1.0, (np.trace(dR) - 1.0) / 2.0))
+    return _pose_error(M, T_target.translation, T_target.rotation)
+
+
+def _pose_error(M: np.ndarray, p: np.ndarray, R: np.ndarray) -> tuple[float, float]:
+    # scalar math: this runs once per QP step, numpy's per-call overhead would dominate
+    d = M[:3, 3] - p
+    dp = math.sqrt(float(d @ d))
+    dR = M[:3, :3].T @ R
+    c = 0.5 * (dR[0, 0] + dR[1, 1] + dR[2, 2] - 1.0)
     # acos loses precision near 0; the skew part gives sin(angle) there
-    s = 0.5 * np.linalg.norm([dR[2, 1] - dR[1, 2], dR[0, 2] - dR[2, 0], dR[1, 0] - dR[0, 1]])
-    return dp, float(math.atan2(s, c))
+    sx, sy, sz = dR[2, 1] - dR[1, 2], dR[0, 2] - dR[2, 0], dR[1, 0] - dR[0, 1]
+    s = 0.5 * math.sqrt(sx * sx + sy * sy + sz * sz)
+    return dp, math.atan2(s, max(-1.0, min(1.0, c)))
 
 
 def validate_start(robot: Robot, q, tol: float = 1e-6, what: str = "start configuration") -> np.ndarray:
@@ -130,8 +137,9 @@ class IKSolver:
         self._frame.T_world_frame = target.homogeneous
         self._set_q(q0)
         pr, solver = self._pr, self._solver
+        p_t, R_t = target.translation, target.rotation
         pr.update_kinematics()
-        dp, dr = pose_error(pr.get_T_world_frame(self._tcp_index), target)
+        dp, dr = _pose_error(pr.get_T_world_frame(self._tcp_index), p_t, R_t)
         it = 0
         posture_on = n_post > 0
         for it in range(1, (self.max_iters if max_iters is None else max_iters) + 1):
@@ -147,7 +155,7 @@ class IKSolver:
                 break
             pr.update_kinematics()
             self.solve_steps += 1
-            dp, dr = pose_error(pr.get_T_world_frame(self._tcp_index), target)
+            dp, dr = _pose_error(pr.get_T_world_frame(self._tcp_index), p_t, R_t)
         q = self._get_q()
         # the QP keeps q inside the limits; clip the last ulp so consumers' strict checks pass
         q = np.clip(q, self.q_lower, self.q_upper)

@@ -91,7 +91,7 @@ class PlanConfig:
     max_joint_step: float = 0.3
     line_tolerance: float = 5e-4
     ik_random_seeds: int = 3
-    transfer_check_step: float = 0.1
+    transfer_check_step: float = 0.05
     timing_gridpoints: int | None = None
     timing_safety: float = 0.98
     dt: float = 1e-3

@@ -1,0 +1,97 @@
+"""Latency of a full pick plan (candidates + IK + lines + collision + toppra + 1 kHz validation).
+
+For each robot: N random grasps over the demo bed (x 0.35–0.65 m, y ±0.2 m, z 0.02–0.05 m,
+horizontal axis at a random yaw, top-down approach) planned from home with the default
+PlanConfig. Wall time of ``plan_pick`` per grasp (after a warm-up), median / p95, the CPU
+time of the planning thread (what a plan costs when the shared 2-core machine is busy: wall time
+then includes waiting for a core), and the median wall time of each stage. Run: ``.venv/bin/python benchmarks/plan_latency.py [--n 200]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import time
+
+import numpy as np
+
+
+def machine() -> str:
+    cpu = platform.processor() or "unknown CPU"
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    return (f"{cpu}, {os.cpu_count()} cores visible, Python {platform.python_version()}, "
+            f"load average {load:.1f}")
+
+
+def random_grasps(n: int, seed: int):
+    from sp_motion import Grasp
+
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        th = rng.uniform(0, np.pi)
+        yield Grasp([rng.uniform(0.35, 0.65), rng.uniform(-0.2, 0.2), rng.uniform(0.02, 0.05)],
+                    [np.cos(th), np.sin(th), 0.0], width=float(rng.uniform(0.03, 0.07)))
+
+
+def bench(name: str, n: int, seed: int) -> dict:
+    from sp_motion import plan_pick, load_robot
+    from sp_motion.errors import PlanningError
+
+    robot = load_robot(name)
+    for g in random_grasps(5, seed + 1000):  # warm-up: solver set-up, toppra import, caches
+        try:
+            plan_pick(robot, g)
+        except PlanningError:
+            pass
+    wall, cpu, stages, failed, durations = [], [], {}, 0, []
+    for g in random_grasps(n, seed):
+        c0, t0 = time.thread_time(), time.perf_counter()
+        try:
+            plan = plan_pick(robot, g)
+        except PlanningError:
+            failed += 1
+            continue
+        wall.append((time.perf_counter() - t0) * 1e3)
+        cpu.append((time.thread_time() - c0) * 1e3)
+        durations.append(plan.duration)
+        for k, v in plan.timing_ms.items():
+            stages.setdefault(k, []).append(v)
+    return {"robot": name, "ok": len(wall), "failed": failed,
+            "median": statistics.median(wall), "p95": float(np.percentile(wall, 95)),
+            "max": max(wall), "cpu_median": statistics.median(cpu),
+            "cpu_p95": float(np.percentile(cpu, 95)), "motion_s": statistics.median(durations),
+            "stages": {k: statistics.median(v) for k, v in stages.items()}}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=200, help="grasps per robot (default 200)")
+    ap.add_argument("--robots", nargs="+", default=["fr3", "panda", "ur5"])
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    rows = [bench(r, args.n, args.seed) for r in args.robots]
+    print(f"machine: {machine()}")
+    print(f"full pick plan (transfer + approach + grasp + lift, timed, validated at 1 kHz), "
+          f"{args.n} random demo-bed grasps per robot")
+    stage_names = [k for k in ("ik", "cartesian", "collision", "timing", "validation") if k in rows[0]["stages"]]
+    head = (f"| robot | planned | failed | median ms | p95 ms | max ms | CPU median ms | CPU p95 ms | motion s | "
+            + " | ".join(f"{k} ms" for k in stage_names) + " |")
+    print(head)
+    print("|" + "---|" * (9 + len(stage_names)))
+    for r in rows:
+        print(f"| {r['robot']} | {r['ok']} | {r['failed']} | {r['median']:.2f} | {r['p95']:.2f} | "
+              f"{r['max']:.1f} | {r['cpu_median']:.2f} | {r['cpu_p95']:.2f} | {r['motion_s']:.2f} | "
+              + " | ".join(f"{r['stages'].get(k, float('nan')):.2f}" for k in stage_names) + " |")
+
+
+if __name__ == "__main__":
+    main()
