@@ -309,13 +309,16 @@ def _clip_triangles_above(V: np.ndarray, F: np.ndarray):
     return out
 
 
-def _silhouette(polys, T_cb: np.ndarray, K: dict, w: int, h: int, pad: int):
-    """Rasterized union of projected polygons on a canvas padded by ``pad`` pixels.
+def _silhouette(polys, T_cb: np.ndarray, K: dict, box: tuple[int, int, int, int]) -> np.ndarray:
+    """Rasterized union of projected polygons over the pixel box (u0, v0, u1, v1), inclusive;
+    the box may extend beyond the image.
 
     Rasterized at 2x and reduced by majority: OpenCV fills every pixel an edge touches, OpenGL
     only pixels whose centre is covered; the supersampling removes that half-pixel bias."""
     ss = 2
-    canvas = np.zeros(((h + 2 * pad) * ss, (w + 2 * pad) * ss), np.uint8)
+    u0, v0, u1, v1 = box
+    H2, W2 = v1 - v0 + 1, u1 - u0 + 1
+    canvas = np.zeros((H2 * ss, W2 * ss), np.uint8)
     shift = 3
     R, t = T_cb[:3, :3], T_cb[:3, 3]
     for group in polys:
@@ -328,12 +331,11 @@ def _silhouette(polys, T_cb: np.ndarray, K: dict, w: int, h: int, pad: int):
         n = np.cross(pc[:, 1] - pc[:, 0], pc[:, 2] - pc[:, 0])
         pc = pc[np.einsum("ij,ij->i", n, pc[:, 0]) < 0]
         # Sub-pixel j of pixel i has its centre at i - 1/4 + j/2, hence x_ss = 2 u + 1/2.
-        uv = np.stack([K["fx"] * pc[..., 0] / pc[..., 2] + K["cx"] + pad,
-                       K["fy"] * pc[..., 1] / pc[..., 2] + K["cy"] + pad], -1) * ss + (ss - 1) / 2
+        uv = np.stack([K["fx"] * pc[..., 0] / pc[..., 2] + K["cx"] - u0,
+                       K["fy"] * pc[..., 1] / pc[..., 2] + K["cy"] - v0], -1) * ss + (ss - 1) / 2
         pts = np.round(uv * (1 << shift)).astype(np.int32)
         for p in pts:
             cv2.fillConvexPoly(canvas, p, 1, lineType=cv2.LINE_8, shift=shift)
-    H2, W2 = h + 2 * pad, w + 2 * pad
     return canvas.reshape(H2, ss, W2, ss).sum(axis=(1, 3)) >= (ss * ss) // 2 + 1
 
 
@@ -458,10 +460,15 @@ def generate_scene(rng_or_seed=0, width: int = 640, height: int = 480, config: S
         pc = V @ T_cb[:3, :3].T + T_cb[:3, 3]
         uu = K["fx"] * pc[:, 0] / pc[:, 2] + K["cx"]
         vv = K["fy"] * pc[:, 1] / pc[:, 2] + K["cy"]
-        pad = int(np.ceil(max(0, -uu.min(), -vv.min(), uu.max() - W + 1, vv.max() - H + 1))) + 2
-        sil = _silhouette(polys, T_cb, K, W, H, pad)
-        sil_in = sil[pad:pad + H, pad:pad + W]
-        cut = int(sil.sum() - sil_in.sum())
+        bu0, bv0 = int(np.floor(uu.min())) - 1, int(np.floor(vv.min())) - 1
+        bu1, bv1 = int(np.ceil(uu.max())) + 1, int(np.ceil(vv.max())) + 1
+        sil_box = _silhouette(polys, T_cb, K, (bu0, bv0, bu1, bv1))
+        sil_in = np.zeros((H, W), bool)  # the part inside the image
+        iu0, iv0, iu1, iv1 = max(bu0, 0), max(bv0, 0), min(bu1, W - 1), min(bv1, H - 1)
+        if iu0 <= iu1 and iv0 <= iv1:
+            sil_in[iv0:iv1 + 1, iu0:iu1 + 1] = sil_box[iv0 - bv0:iv1 - bv0 + 1, iu0 - bu0:iu1 - bu0 + 1]
+        projected = int(sil_box.sum())
+        cut = projected - int(sil_in.sum())
         # Pixels of the silhouette (shrunk by 1 px against rasterization differences) showing
         # another object in front.
         core = cv2.erode(sil_in.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
@@ -508,7 +515,7 @@ def generate_scene(rng_or_seed=0, width: int = 640, height: int = 480, config: S
             shape_class=m.shape_class, curvature=round(m.spec.curvature, 5),
             sagitta_m=round(m.sagitta_m, 6),
             visible_fraction=round(vis_frac, 4), buried_fraction=round(buried, 4), unburied_px=vis + occ + cut,
-            projected_px=int(sil.sum()),
+            projected_px=projected,
             occluded_px=occ, cut_px=cut, touches_border=touches_border,
             fully_visible=bool(not touches_border and vis_frac >= FULLY_VISIBLE_FRACTION),
             placement=tb.placement, pose_base=[_r(row, 9) for row in tb.pose],

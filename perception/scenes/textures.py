@@ -94,6 +94,14 @@ _BANK: dict[tuple[str, int, int], _SoilBase] = {}
 BANK_SIZE = 6  # distinct soil layouts per soil kind (randomly flipped / rotated per scene)
 
 
+def warm_bank(size: int = 768) -> None:
+    """Build every cached soil layout now (about 0.1-0.2 s each, once per process)."""
+    for kind in SOILS:
+        for j in range(BANK_SIZE):
+            if (kind, j, size) not in _BANK:
+                _BANK[(kind, j, size)] = _SoilBase(kind, j, size)
+
+
 def soil_texture(rng: np.random.Generator, kind: str, size: int = 768,
                  light_dir: tuple[float, float, float] = (0.3, 0.3, -1.0)) -> tuple[np.ndarray, np.ndarray]:
     """Soil texture ``(size, size, 3)`` uint8 and its mean colour (0..1).
