@@ -75,3 +75,17 @@ def test_autocast_bfloat16_logits_are_accepted():
     with torch.autocast("cpu", dtype=torch.bfloat16):
         parts = HybridLoss()(z, g)
     assert parts.total.dtype == torch.float32 and torch.isfinite(parts.total)
+
+
+def test_separable_ssim_equals_full_11x11_window():
+    torch.manual_seed(1)
+    p, g = torch.rand(2, 1, 30, 32), _target()[:, :, :30, :]
+    w = gaussian_window()
+    pad = 5
+    mu_p, mu_g = torch.nn.functional.conv2d(p, w, padding=pad), torch.nn.functional.conv2d(g, w, padding=pad)
+    s_pp = torch.nn.functional.conv2d(p * p, w, padding=pad) - mu_p**2
+    s_gg = torch.nn.functional.conv2d(g * g, w, padding=pad) - mu_g**2
+    s_pg = torch.nn.functional.conv2d(p * g, w, padding=pad) - mu_p * mu_g
+    c1, c2 = 0.01**2, 0.03**2
+    ref = (((2 * mu_p * mu_g + c1) * (2 * s_pg + c2)) / ((mu_p**2 + mu_g**2 + c1) * (s_pp + s_gg + c2))).mean()
+    assert float(ssim(p, g, w)) == pytest.approx(float(ref), abs=1e-6)

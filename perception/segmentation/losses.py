@@ -25,21 +25,34 @@ from torch import nn
 
 def gaussian_window(size: int = 11, sigma: float = 1.5) -> torch.Tensor:
     """Normalised 2-D Gaussian window, shape (1, 1, size, size)."""
-    x = torch.arange(size, dtype=torch.float32) - (size - 1) / 2
-    g = torch.exp(-(x**2) / (2 * sigma**2))
-    g = g / g.sum()
+    g = _gaussian_1d(size, sigma)
     return (g[:, None] * g[None, :])[None, None]
 
 
+def _gaussian_1d(size: int, sigma: float) -> torch.Tensor:
+    x = torch.arange(size, dtype=torch.float32) - (size - 1) / 2
+    g = torch.exp(-(x**2) / (2 * sigma**2))
+    return g / g.sum()
+
+
+def _blur(x: torch.Tensor, g1: torch.Tensor) -> torch.Tensor:
+    """Zero-padded 2-D Gaussian filter as two 1-D passes (same result as the 11×11 window,
+    5.5× fewer multiply-adds; on CPU the SSIM term otherwise costs about as much as a lite model)."""
+    k = g1.numel()
+    x = F.conv2d(x, g1.view(1, 1, k, 1), padding=(k // 2, 0))
+    return F.conv2d(x, g1.view(1, 1, 1, k), padding=(0, k // 2))
+
+
 def ssim(p: torch.Tensor, g: torch.Tensor, window: torch.Tensor, c1: float = 0.01**2, c2: float = 0.03**2) -> torch.Tensor:
-    """Mean SSIM of two single-channel batches (B×1×H×W) with a given window."""
-    pad = window.shape[-1] // 2
-    mu_p = F.conv2d(p, window, padding=pad)
-    mu_g = F.conv2d(g, window, padding=pad)
+    """Mean SSIM of two single-channel batches (B×1×H×W).
+
+    ``window`` is the 1-D Gaussian (k,) or the separable 2-D window (1, 1, k, k) it came from.
+    """
+    g1 = window if window.ndim == 1 else window[0, 0].sum(0)
+    stacked = _blur(torch.cat((p, g, p * p, g * g, p * g), dim=1).flatten(0, 1)[:, None], g1)
+    mu_p, mu_g, e_pp, e_gg, e_pg = stacked.view(p.shape[0], 5, *stacked.shape[-2:]).unbind(1)
     mu_pp, mu_gg, mu_pg = mu_p * mu_p, mu_g * mu_g, mu_p * mu_g
-    s_pp = F.conv2d(p * p, window, padding=pad) - mu_pp
-    s_gg = F.conv2d(g * g, window, padding=pad) - mu_gg
-    s_pg = F.conv2d(p * g, window, padding=pad) - mu_pg
+    s_pp, s_gg, s_pg = e_pp - mu_pp, e_gg - mu_gg, e_pg - mu_pg
     num = (2 * mu_pg + c1) * (2 * s_pg + c2)
     den = (mu_pp + mu_gg + c1) * (s_pp + s_gg + c2)
     return (num / den).mean()
@@ -68,7 +81,7 @@ class HybridLoss(nn.Module):
     def __init__(self, window_size: int = 11, sigma: float = 1.5, iou_eps: float = 1.0,
                  weights: tuple[float, float, float] = (1.0, 1.0, 1.0)):
         super().__init__()
-        self.register_buffer("window", gaussian_window(window_size, sigma), persistent=False)
+        self.register_buffer("window", _gaussian_1d(window_size, sigma), persistent=False)
         self.iou_eps = iou_eps
         self.weights = weights
 

@@ -1,0 +1,69 @@
+"""Saliency segmentation of one RGB image with the shipped (or any) model.
+
+>>> from perception.segment import predict_saliency
+>>> prob = predict_saliency(rgb)   # float32 HxW in [0, 1], same size as rgb
+
+``model=None`` uses the lite SPECNet shipped in ``perception/weights/`` (loaded once, cached);
+a path loads that checkpoint (cached per path); an ``nn.Module`` is used as is.
+"""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from perception.segmentation.inference import saliency
+
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+SHIPPED_CHECKPOINT = WEIGHTS_DIR / "specnet_lite.pt"
+SHIPPED_MODEL = "specnet_lite"
+DEFAULT_INPUT_SIZE = 256  # seed 000 §4.2 tests at 256²
+
+_cache: dict[tuple[str, float], nn.Module] = {}
+_lock = threading.Lock()
+
+
+def load_model(path: str | Path | None = None, expected: str | None = None, device: str | torch.device | None = None) -> nn.Module:
+    """Load a saliency checkpoint (default: the shipped one) in eval mode, cached per file.
+
+    Raises :class:`sp_motion.errors.CheckpointError` naming the file and the expected model if
+    the file is missing, corrupted or holds another model.
+    """
+    from perception.models import load_checkpoint
+
+    if path is None:
+        path, expected = SHIPPED_CHECKPOINT, expected or SHIPPED_MODEL
+    path = Path(path)
+    try:
+        key = (str(path.resolve()), path.stat().st_mtime)
+    except OSError:
+        key = (str(path), -1.0)  # load_checkpoint raises the clear error below
+    with _lock:
+        model = _cache.get(key)
+        if model is None:
+            model = load_checkpoint(path, expected=expected, map_location="cpu")
+            model.eval()
+            _cache[key] = model
+    if device is not None:
+        model = model.to(device)
+    return model
+
+
+def input_size_of(model: nn.Module) -> int:
+    """The inference size a model was trained for (checkpoint meta), else 256."""
+    meta = getattr(model, "checkpoint_meta", None) or {}
+    return int(meta.get("input_size") or getattr(model, "input_size", None) or DEFAULT_INPUT_SIZE)
+
+
+def predict_saliency(rgb: np.ndarray, model: nn.Module | str | Path | None = None,
+                     device: str | torch.device | None = None, size: int | None = None) -> np.ndarray:
+    """Saliency probability (float32 HxW in [0, 1]) of an HxWx3 uint8 RGB image, at its resolution."""
+    if not isinstance(model, nn.Module):
+        model = load_model(model, device=device)
+    if device is None:
+        device = next(model.parameters()).device
+    return saliency(model, rgb, size or input_size_of(model), device)

@@ -1,0 +1,110 @@
+"""Evaluate saliency-map folders against ground-truth folders; PR and F-vs-threshold plots.
+
+Predictions and ground truths are PNGs matched by file stem. Scores follow
+:mod:`perception.segmentation.metrics` (PySODMetrics conventions). Several prediction folders
+(one per model) can be drawn on one plot, like seed 000 Fig. 10.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from sp_motion.errors import ImageError, InputError
+
+from .data import IMAGE_EXTS
+from .metrics import SODEvaluator, SODScores
+
+
+def _by_stem(folder: Path) -> dict[str, Path]:
+    if not folder.is_dir():
+        raise InputError(f"not a folder: {folder}")
+    return {p.stem: p for p in sorted(folder.iterdir()) if p.suffix.lower() in IMAGE_EXTS}
+
+
+def _gray(path: Path) -> np.ndarray:
+    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise ImageError(f"cannot read image {path}")
+    return img
+
+
+def evaluate_folders(pred_dir: str | Path, gt_dir: str | Path, resize_pred: bool = False) -> SODScores:
+    """Scores of every prediction PNG that has a ground truth with the same stem.
+
+    Ground truths without a prediction are an error (a silently skipped image would inflate
+    the scores); extra predictions are ignored. ``resize_pred`` resizes predictions whose size
+    differs from the ground truth (bilinear), otherwise a size mismatch is an error.
+    """
+    pred_dir, gt_dir = Path(pred_dir), Path(gt_dir)
+    preds, gts = _by_stem(pred_dir), _by_stem(gt_dir)
+    if not gts:
+        raise InputError(f"no ground-truth images in {gt_dir}")
+    missing = sorted(set(gts) - set(preds))
+    if missing:
+        more = f" (and {len(missing) - 3} more)" if len(missing) > 3 else ""
+        raise InputError(f"{len(missing)} ground truths in {gt_dir} have no prediction in {pred_dir}: "
+                         f"{', '.join(missing[:3])}{more}")
+    ev = SODEvaluator()
+    for stem, gt_path in gts.items():
+        pred, gt = _gray(preds[stem]), _gray(gt_path)
+        if pred.shape != gt.shape:
+            if not resize_pred:
+                raise ImageError(f"{preds[stem]}: size {pred.shape[::-1]} != ground truth {gt_path} size {gt.shape[::-1]}")
+            pred = cv2.resize(pred, gt.shape[::-1], interpolation=cv2.INTER_LINEAR)
+        ev.add(pred, gt)
+    return ev.result()
+
+
+def plot_curves(results: dict[str, SODScores], out_dir: str | Path) -> list[Path]:
+    """Write ``pr_curve.png`` and ``f_threshold.png`` with one line per named result."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    thr = np.arange(256)
+    paths = []
+    fig, ax = plt.subplots(figsize=(5, 4.5))
+    for name, r in results.items():
+        ax.plot(r.recall, r.precision, label=f"{name} (maxF {r.maxF:.3f})")
+    ax.set_xlabel("recall")
+    ax.set_ylabel("precision")
+    ax.set_xlim(0, 1.0)
+    ax.set_ylim(0, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower left")
+    ax.set_title("PR curve")
+    fig.tight_layout()
+    paths.append(out_dir / "pr_curve.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(5, 4.5))
+    for name, r in results.items():
+        ax.plot(thr, r.fmeasure, label=f"{name} (meanF {r.meanF:.3f})")
+    ax.set_xlabel("threshold (0-255)")
+    ax.set_ylabel("F-measure (beta^2 = 0.3)")
+    ax.set_xlim(0, 255)
+    ax.set_ylim(0, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower left")
+    ax.set_title("F-measure vs threshold")
+    fig.tight_layout()
+    paths.append(out_dir / "f_threshold.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+    return paths
+
+
+def write_json(results: dict[str, SODScores], path: str | Path) -> dict:
+    """One model: the flat score dict; several: ``{name: scores}``. Returns what was written."""
+    doc = next(iter(results.values())).to_dict() if len(results) == 1 else {k: v.to_dict() for k, v in results.items()}
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(doc, indent=2) + "\n")
+    return doc

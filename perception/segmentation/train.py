@@ -1,0 +1,296 @@
+"""Trainer for the saliency models: hybrid loss, per-epoch validation, checkpoints, resume.
+
+Defaults follow BASNet / SPECNet (seed 000 §4.2): Adam (lr 1e-3, betas (0.9, 0.999), no weight
+decay; ``optimizer="adamw"`` optional), resize 256 -> random crop 224 + flips, hybrid loss on all
+side outputs. Dynamic-conv temperatures are annealed linearly from ``temp_start`` (30) to
+``temp_end`` (1) over the first ``temp_epochs`` epochs (Chen et al. 2020), per iteration.
+
+Output folder::
+
+    OUT/last.pt          model checkpoint (perception.models.save_checkpoint) of the last epoch
+    OUT/best.pt          the epoch with the best validation max-F (ties: lower MAE)
+    OUT/train_state.pt   optimizer / scheduler / RNG state for --resume
+    OUT/history.json     per-epoch losses, validation scores, lr, temperature, wall time
+    OUT/curves.png       loss and validation metric curves (written at the end)
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import random
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader
+
+from sp_motion.errors import CheckpointError, InputError
+
+from . import data as D
+from .inference import saliency, to_uint8
+from .losses import HybridLoss
+from .metrics import SODEvaluator
+
+
+@dataclass
+class TrainConfig:
+    """Everything that defines a training run (stored in checkpoints and history)."""
+
+    model: str = "specnet_lite"
+    width: float | None = None
+    model_kwargs: dict = field(default_factory=dict)
+    epochs: int = 30
+    batch_size: int = 8
+    lr: float = 1e-3
+    lr_schedule: str = "constant"  # or "cosine" (to lr * 0.01 at the last epoch)
+    optimizer: str = "adam"  # or "adamw"
+    weight_decay: float = 0.0
+    size: int = 224  # training crop
+    resize: int = 256  # resize before cropping
+    eval_size: int | None = None  # inference / validation input size; None -> resize
+    seed: int = 0
+    temp_start: float = 30.0
+    temp_end: float = 1.0
+    temp_epochs: int = 10
+    threads: int = 2
+    amp: bool = True  # used on CUDA only
+    time_limit_s: float | None = None  # stop after the epoch that crosses this wall time
+
+    @property
+    def infer_size(self) -> int:
+        return int(self.eval_size or self.resize)
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def pick_device(device: str | None = None) -> torch.device:
+    """``device`` if given, else CUDA when available, else CPU."""
+    if device:
+        return torch.device(device)
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def evaluate_model(model, samples: list[D.Sample], size: int, device=None, progress: bool = False) -> dict:
+    """SOD scores of ``model`` on full-resolution samples (predict at ``size``, compare at H×W)."""
+    ev = SODEvaluator()
+    it = samples
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(samples, desc="val", leave=False, dynamic_ncols=True)
+    for s in it:
+        rgb, mask = D.load_sample(s)
+        ev.add(to_uint8(saliency(model, rgb, size, device)), (mask > 0.5))
+    return ev.result().to_dict()
+
+
+class Trainer:
+    """Fits one model on a training set, validating each epoch on ``val_samples``."""
+
+    def __init__(self, config: TrainConfig, train_samples: list[D.Sample], val_samples: list[D.Sample],
+                 out_dir: str | Path, device: str | None = None, progress: bool = True):
+        from perception import models
+
+        if config.epochs < 1 or config.batch_size < 1 or not config.lr > 0:
+            raise InputError("epochs and batch size must be >= 1 and lr > 0")
+        self.cfg = config
+        self.out = Path(out_dir)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.device = pick_device(device)
+        self.progress = progress
+        if self.device.type == "cpu" and config.threads:
+            torch.set_num_threads(int(config.threads))
+        seed_everything(config.seed)
+        self.model = models.create(config.model, width=config.width, **config.model_kwargs).to(self.device)
+        self.has_dynamic = models.set_temperature(self.model, config.temp_start) > 0
+        self.train_set = D.SaliencyDataset(train_samples, config.size, config.resize, train=True, seed=config.seed)
+        self.val_samples = list(val_samples)
+        self.loss = HybridLoss().to(self.device)
+        params = self.model.parameters()
+        if config.optimizer == "adam":
+            self.opt = torch.optim.Adam(params, lr=config.lr, betas=(0.9, 0.999), eps=1e-8, weight_decay=config.weight_decay)
+        elif config.optimizer == "adamw":
+            self.opt = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay or 1e-2)
+        else:
+            raise InputError(f"unknown optimizer {config.optimizer!r} (adam, adamw)")
+        self.use_amp = bool(config.amp and self.device.type == "cuda")
+        self.scaler = torch.amp.GradScaler("cuda", enabled=self.use_amp)
+        self.epoch = 0  # epochs completed
+        self.history: list[dict] = []
+        self.best: tuple[float, float] | None = None  # (maxF, -MAE) of best.pt
+
+    # --- schedules -------------------------------------------------------------------------
+    def lr_at(self, epoch: int) -> float:
+        c = self.cfg
+        if c.lr_schedule == "constant" or c.epochs <= 1:
+            return c.lr
+        if c.lr_schedule == "cosine":
+            t = epoch / (c.epochs - 1)
+            return c.lr * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * t)))
+        raise InputError(f"unknown lr schedule {c.lr_schedule!r} (constant, cosine)")
+
+    def temperature_at(self, progress_epochs: float) -> float:
+        c = self.cfg
+        if c.temp_epochs <= 0:
+            return c.temp_end
+        f = min(1.0, progress_epochs / c.temp_epochs)
+        return c.temp_start + (c.temp_end - c.temp_start) * f
+
+    # --- checkpoints -----------------------------------------------------------------------
+    def meta(self, scores: dict | None = None) -> dict:
+        return {"train_config": asdict(self.cfg), "epoch": self.epoch, "input_size": self.cfg.infer_size,
+                "val_scores": scores}
+
+    def save(self, scores: dict | None) -> None:
+        from perception.models import save_checkpoint
+
+        save_checkpoint(self.model, self.out / "last.pt", meta=self.meta(scores))
+        key = (scores["maxF"], -scores["MAE"]) if scores else None
+        if key is not None and (self.best is None or key > self.best):
+            self.best = key
+            save_checkpoint(self.model, self.out / "best.pt", meta=self.meta(scores))
+        state = {"epoch": self.epoch, "optimizer": self.opt.state_dict(), "scaler": self.scaler.state_dict(),
+                 "history": self.history, "best": self.best, "config": asdict(self.cfg),
+                 "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}}
+        tmp = self.out / "train_state.pt.tmp"
+        torch.save(state, tmp)
+        tmp.replace(self.out / "train_state.pt")  # atomic: a kill mid-save keeps the old state
+        (self.out / "history.json").write_text(json.dumps(self.history, indent=1))
+
+    def resume(self) -> None:
+        """Continue from ``OUT/last.pt`` + ``OUT/train_state.pt``."""
+        from perception.models import load_checkpoint
+
+        state_path = self.out / "train_state.pt"
+        if not state_path.exists() or not (self.out / "last.pt").exists():
+            raise CheckpointError(f"cannot resume: {state_path} or last.pt missing in {self.out}")
+        try:
+            state = torch.load(state_path, map_location=self.device, weights_only=False)
+        except Exception as exc:  # torch raises many types for a damaged file
+            raise CheckpointError(f"{state_path}: unreadable training state ({exc})") from None
+        if state["config"]["model"] != self.cfg.model:
+            raise CheckpointError(f"{state_path}: run was for model {state['config']['model']!r}, not {self.cfg.model!r}")
+        loaded = load_checkpoint(self.out / "last.pt", expected=self.cfg.model, map_location=self.device)
+        self.model.load_state_dict(loaded.state_dict())
+        self.opt.load_state_dict(state["optimizer"])
+        self.scaler.load_state_dict(state["scaler"])
+        self.epoch, self.history, self.best = state["epoch"], state["history"], state["best"]
+        self.best = tuple(self.best) if self.best is not None else None
+        torch.set_rng_state(state["rng"]["torch"].cpu())
+        np.random.set_state(state["rng"]["numpy"])
+        random.setstate(state["rng"]["python"])
+
+    # --- loop ------------------------------------------------------------------------------
+    def train_epoch(self) -> dict:
+        from perception.models import set_temperature
+
+        c = self.cfg
+        self.model.train()
+        self.train_set.reseed(c.seed * 100003 + self.epoch)
+        gen = torch.Generator().manual_seed(c.seed * 100003 + self.epoch)
+        loader = DataLoader(self.train_set, batch_size=c.batch_size, shuffle=True, generator=gen,
+                            drop_last=len(self.train_set) > c.batch_size, num_workers=0,
+                            pin_memory=self.device.type == "cuda")
+        lr = self.lr_at(self.epoch)
+        for g in self.opt.param_groups:
+            g["lr"] = lr
+        sums = {"loss": 0.0, "bce": 0.0, "ssim": 0.0, "iou": 0.0}
+        n = 0
+        it = loader
+        if self.progress:
+            from tqdm import tqdm
+
+            it = tqdm(loader, desc=f"epoch {self.epoch + 1}/{c.epochs}", dynamic_ncols=True)
+        temp = None
+        for k, (x, y) in enumerate(it):
+            if self.has_dynamic:
+                temp = self.temperature_at(self.epoch + k / max(1, len(loader)))
+                set_temperature(self.model, temp)
+            x, y = x.to(self.device, non_blocking=True), y.to(self.device, non_blocking=True)
+            with torch.autocast(self.device.type, dtype=torch.float16, enabled=self.use_amp):
+                outs = self.model(x)
+            parts = self.loss(outs, y)
+            if not torch.isfinite(parts.total):
+                raise InputError(f"non-finite loss at epoch {self.epoch + 1}, batch {k}")
+            self.opt.zero_grad(set_to_none=True)
+            self.scaler.scale(parts.total).backward()
+            self.scaler.step(self.opt)
+            self.scaler.update()
+            sums["loss"] += float(parts.total.detach())
+            sums["bce"] += parts.bce
+            sums["ssim"] += parts.ssim
+            sums["iou"] += parts.iou
+            n += 1
+            if self.progress:
+                it.set_postfix(loss=f"{sums['loss'] / n:.3f}")
+        if self.has_dynamic:
+            temp = self.temperature_at(self.epoch + 1)
+            set_temperature(self.model, temp)
+        out = {k: v / max(n, 1) for k, v in sums.items()}
+        out.update(lr=lr, temperature=temp)
+        return out
+
+    def fit(self, resume: bool = False) -> list[dict]:
+        """Train up to ``config.epochs`` epochs (or the time limit); returns the history."""
+        if resume:
+            self.resume()
+        t0 = time.time()
+        while self.epoch < self.cfg.epochs:
+            t_ep = time.time()
+            row = {"epoch": self.epoch + 1, **self.train_epoch()}
+            self.epoch += 1
+            scores = None
+            if self.val_samples:
+                scores = evaluate_model(self.model, self.val_samples, self.cfg.infer_size, self.device, self.progress)
+                row["val"] = scores
+            row["epoch_s"] = time.time() - t_ep
+            row["wall_s"] = (self.history[-1]["wall_s"] if self.history else 0.0) + row["epoch_s"]
+            self.history.append(row)
+            self.save(scores)
+            if self.progress:
+                msg = f"epoch {self.epoch}: loss {row['loss']:.4f}"
+                if scores:
+                    msg += f"  val maxF {scores['maxF']:.4f} MAE {scores['MAE']:.4f} S {scores['S']:.4f}"
+                print(msg, flush=True)
+            if self.cfg.time_limit_s and time.time() - t0 > self.cfg.time_limit_s:
+                break
+        plot_history(self.history, self.out / "curves.png")
+        return self.history
+
+
+def plot_history(history: list[dict], path: str | Path) -> None:
+    """Loss terms and validation max-F / MAE / S per epoch, one PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not history:
+        return
+    ep = [h["epoch"] for h in history]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    for key in ("loss", "bce", "ssim", "iou"):
+        a.plot(ep, [h[key] for h in history], marker=".", label=key)
+    a.set_xlabel("epoch")
+    a.set_ylabel("training loss (sum over outputs)")
+    a.set_yscale("log")
+    a.legend()
+    a.grid(alpha=0.3)
+    val = [(h["epoch"], h["val"]) for h in history if h.get("val")]
+    if val:
+        for key in ("maxF", "S", "maxE", "MAE"):
+            b.plot([e for e, _ in val], [v[key] for _, v in val], marker=".", label=key)
+        b.set_xlabel("epoch")
+        b.set_ylabel("validation score")
+        b.legend()
+        b.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -1,0 +1,78 @@
+"""Trainer on a few generated scenes with a tiny SPECNet: loss decreases, resume continues exactly."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from perception.segmentation import data as D
+from perception.segmentation.train import TrainConfig, Trainer
+
+
+@pytest.fixture(scope="module")
+def scenes(tmp_path_factory):
+    from perception.scenes import generate_dataset
+
+    out = tmp_path_factory.mktemp("scenes")
+    generate_dataset(out, 6, seed=7, width=160, height=120, progress=False)
+    return D.discover(out)
+
+
+def _cfg(**kw):
+    base = dict(model="specnet", width=0.05, epochs=2, batch_size=3, lr=3e-3, size=48, resize=56,
+                eval_size=64, seed=1, temp_epochs=2, threads=1)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+@pytest.mark.slow
+def test_loss_decreases_and_outputs_are_written(scenes, tmp_path):
+    train, val = scenes[:4], scenes[4:]
+    tr = Trainer(_cfg(epochs=4), train, val, tmp_path, device="cpu", progress=False)
+    assert tr.has_dynamic  # SPECNet: the dynamic convs are annealed
+    history = tr.fit()
+    losses = [h["loss"] for h in history]
+    assert len(history) == 4 and losses[-1] < losses[0]
+    assert history[0]["temperature"] > history[-1]["temperature"] == pytest.approx(1.0)
+    for name in ("last.pt", "best.pt", "train_state.pt", "history.json", "curves.png"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    saved = json.loads((tmp_path / "history.json").read_text())
+    assert set(saved[-1]["val"]) >= {"MAE", "maxF", "meanF", "adpF", "maxE", "meanE", "adpE", "S", "n_images"}
+    assert saved[-1]["val"]["n_images"] == 2
+
+
+@pytest.mark.slow
+def test_resume_continues_like_an_uninterrupted_run(scenes, tmp_path):
+    from perception.models import load_checkpoint
+
+    train = scenes[:3]
+    full = Trainer(_cfg(), train, [], tmp_path / "full", device="cpu", progress=False).fit()
+    Trainer(_cfg(epochs=1), train, [], tmp_path / "part", device="cpu", progress=False).fit()
+    resumed_tr = Trainer(_cfg(epochs=2), train, [], tmp_path / "part", device="cpu", progress=False)
+    resumed = resumed_tr.fit(resume=True)
+    assert [h["epoch"] for h in resumed] == [1, 2]
+    assert resumed[1]["loss"] == pytest.approx(full[1]["loss"], rel=1e-4)
+    a = load_checkpoint(tmp_path / "full" / "last.pt", expected="specnet")
+    b = load_checkpoint(tmp_path / "part" / "last.pt", expected="specnet")
+    for (k, va), vb in zip(a.state_dict().items(), b.state_dict().values()):
+        assert torch.allclose(va.float(), vb.float(), atol=1e-4), k
+
+
+def test_resume_without_a_run_is_a_clear_error(scenes, tmp_path):
+    from sp_motion.errors import CheckpointError
+
+    tr = Trainer(_cfg(), scenes[:2], [], tmp_path, device="cpu", progress=False)
+    with pytest.raises(CheckpointError, match="cannot resume"):
+        tr.fit(resume=True)
+
+
+def test_schedules():
+    tr_cfg = _cfg(epochs=11, lr_schedule="cosine", temp_epochs=10)
+    from perception.segmentation.train import Trainer as T
+
+    t = T.__new__(T)
+    t.cfg = tr_cfg
+    assert t.lr_at(0) == pytest.approx(tr_cfg.lr) and t.lr_at(10) == pytest.approx(tr_cfg.lr * 0.01)
+    assert t.temperature_at(0) == 30 and t.temperature_at(5) == pytest.approx(15.5) and t.temperature_at(20) == 1
+    assert np.all(np.diff([t.lr_at(e) for e in range(11)]) < 0)
