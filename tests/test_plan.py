@@ -238,3 +238,18 @@ def test_velocity_scaling_slows_the_plan():
     assert slow.segment("transfer").duration > 1.4 * fast.segment("transfer").duration
     _, _, qd, _ = slow.trajectory.sample_uniform(DT)
     assert np.all(np.abs(qd) <= 0.5 * robot.limits.qd_max * (1 + 1e-6))
+
+
+def test_camera_ray_approach_from_franky_sim_start():
+    """Approach along the mast camera's ray, starting from franky-sim's start posture."""
+    robot = load_robot("fr3")
+    cam = np.array([0.5, 0.0, 0.7])
+    q0 = [0.0, 0.0, 0.0, -1.57, 0.0, 1.57, 0.785]
+    for p in ([0.35, -0.2, 0.02], [0.65, 0.2, 0.05]):
+        g = Grasp(p, [1.0, 0.2, 0.0], camera_origin=cam)
+        plan = plan_pick(robot, g, q_start=q0, config=PlanConfig(approach_mode="camera_ray"))
+        ray = (g.point - cam) / np.linalg.norm(g.point - cam)
+        np.testing.assert_allclose(plan.candidate.approach, ray, atol=1e-12)
+        d = plan.poses["grasp"].translation - plan.poses["pregrasp"].translation
+        np.testing.assert_allclose(d / np.linalg.norm(d), ray, atol=1e-12)
+        np.testing.assert_allclose(plan.trajectory.sample(0.0)[0], q0)
