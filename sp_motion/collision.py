@@ -5,8 +5,9 @@ GJK on convex shapes costs microseconds; mesh-mesh BVH distances cost ~100× mor
 conservative). Self-collision pairs: all pairs minus the SRDF's ``disable_collisions`` (adjacent /
 never-colliding links) and pairs on the same joint. The ground is the half-space z ≤ ``ground_z``
 (world = base frame), checked against every link not fixed to the base. The fingers may go as low
-as the grasp needs: they are checked against a second, deeper floor at
-``ground_z − finger_soil_depth`` with no margin.
+as the grasp needs: near the grasp (``fingers_in_soil=True``, used for the approach / grasp / lift
+lines) they are checked against a second, deeper floor at ``ground_z − finger_soil_depth`` with
+no margin; everywhere else (start, transfer) against the ground with the margin like every link.
 
 Scene objects (other tubers, a bin) are added with :meth:`CollisionChecker.add_object` (or the
 box/sphere/cylinder/convex helpers); ``allowed_links`` lets e.g. the fingers touch the tuber being
@@ -114,6 +115,25 @@ class CollisionChecker:
             m = self._pair_margin[(i, j)]
             self.geom_data.collisionRequests[k].security_margin = m
             self.geom_data.collisionRequests[k].enable_contact = False
+        # finger-vs-ground pairs: "strict" (ground + margin) or "soil" (deeper floor, no margin)
+        fingers = set(self._finger_geoms)
+        ground = set(self._objects.get("ground", ([], 0))[0])
+        floor = set(self._objects.get("soil_floor", ([], 0))[0])
+        self._strict_pairs = [k for k, (i, j) in enumerate(self._pairs) if i in fingers and j in ground]
+        self._soil_pairs = [k for k, (i, j) in enumerate(self._pairs) if i in fingers and j in floor]
+        self._mode = None
+        self._set_mode(False)
+
+    def _set_mode(self, fingers_in_soil: bool) -> None:
+        if self._mode is fingers_in_soil:
+            return
+        on, off = ((self._soil_pairs, self._strict_pairs) if fingers_in_soil
+                   else (self._strict_pairs, self._soil_pairs))
+        for k in on:
+            self.geom_data.activateCollisionPair(k)
+        for k in off:
+            self.geom_data.deactivateCollisionPair(k)
+        self._mode = fingers_in_soil
 
     def _add_static(self, name: str, geometry, placement: pin.SE3) -> int:
         go = pin.GeometryObject(name, 0, 0, placement, geometry)
@@ -128,11 +148,10 @@ class CollisionChecker:
         self.remove_object("soil_floor")
         up = np.array([0.0, 0.0, 1.0])
         g = self._add_static("ground", coal.Halfspace(up, z), pin.SE3.Identity())
-        ids = [g]
         for i in self._moving:
-            if i not in self._finger_geoms and i not in self._height_fixed:
+            if i not in self._height_fixed:
                 self._add_pair(i, g, self.margin)
-        self._objects["ground"] = (ids, self.margin)
+        self._objects["ground"] = ([g], self.margin)
         if self._finger_geoms:
             f = self._add_static("soil_floor", coal.Halfspace(up, z - self.finger_soil_depth),
                                  pin.SE3.Identity())
@@ -206,38 +225,49 @@ class CollisionChecker:
         return len(self._pairs)
 
     # --- queries --------------------------------------------------------------------------------
-    def in_collision(self, q) -> bool:
-        """True if any checked pair is closer than its margin at ``q`` (stops at the first)."""
+    def in_collision(self, q, fingers_in_soil: bool = False) -> bool:
+        """True if any checked pair is closer than its margin at ``q`` (stops at the first).
+
+        ``fingers_in_soil``: let the fingers reach ``finger_soil_depth`` below the ground
+        (near the grasp)."""
+        self._set_mode(fingers_in_soil)
         return bool(pin.computeCollisions(self.robot.model, self._data, self.geom_model,
                                           self.geom_data, np.asarray(q, dtype=float), True))
 
-    def contacts(self, q) -> list[Contact]:
-        """Every pair closer than its margin at ``q``, with its distance."""
+    def contacts(self, q, fingers_in_soil: bool = False) -> list[Contact]:
+        """Every checked pair closer than its margin at ``q``, with its distance."""
+        self._set_mode(fingers_in_soil)
         pin.computeDistances(self.robot.model, self._data, self.geom_model, self.geom_data,
                              np.asarray(q, dtype=float))
         out = []
         names = [go.name for go in self.geom_model.geometryObjects]
+        active = self.geom_data.activeCollisionPairs
         for k, (i, j) in enumerate(self._pairs):
+            if not active[k]:
+                continue
             d = self.geom_data.distanceResults[k].min_distance
             if d < self._pair_margin[(i, j)]:
                 out.append(Contact(names[i], names[j], float(d)))
         return sorted(out, key=lambda c: c.distance)
 
-    def min_distance(self, q) -> Contact:
+    def min_distance(self, q, fingers_in_soil: bool = False) -> Contact:
         """The closest checked pair at ``q``."""
+        self._set_mode(fingers_in_soil)
         pin.computeDistances(self.robot.model, self._data, self.geom_model, self.geom_data,
                              np.asarray(q, dtype=float))
-        d = [r.min_distance for r in self.geom_data.distanceResults]
+        active = self.geom_data.activeCollisionPairs
+        d = [r.min_distance if active[k] else np.inf
+             for k, r in enumerate(self.geom_data.distanceResults)]
         k = int(np.argmin(d))
         i, j = self._pairs[k]
         gos = self.geom_model.geometryObjects
         return Contact(gos[i].name, gos[j].name, float(d[k]))
 
-    def first_collision(self, qs) -> tuple[int, list[Contact]] | None:
+    def first_collision(self, qs, fingers_in_soil: bool = False) -> tuple[int, list[Contact]] | None:
         """First configuration of ``qs`` (N, nq) in collision and its contacts, or None."""
         for k, q in enumerate(np.asarray(qs, dtype=float).reshape(-1, self.robot.nq)):
-            if self.in_collision(q):
-                return k, self.contacts(q)
+            if self.in_collision(q, fingers_in_soil):
+                return k, self.contacts(q, fingers_in_soil)
         return None
 
 

@@ -297,10 +297,10 @@ class PickPlanner:
         """Lower bound of the transfer time (s): the slowest joint at full speed."""
         return float(np.max(np.abs(q_to - q_from) / self.timing_limits.qd_max))
 
-    def _collision_free(self, qs: np.ndarray, what: str) -> None:
+    def _collision_free(self, qs: np.ndarray, what: str, near_grasp: bool = False) -> None:
         if self.collision is None:
             return
-        hit = self.collision.first_collision(qs)
+        hit = self.collision.first_collision(qs, fingers_in_soil=near_grasp)
         if hit is not None:
             k, contacts = hit
             worst = contacts[0] if contacts else "margin"
@@ -361,7 +361,7 @@ class PickPlanner:
 
         t = time.perf_counter()
         for name, line in lines.items():
-            self._collision_free(line.q, name)
+            self._collision_free(line.q, name, near_grasp=True)
         transfer = self._transfer(q_start, q_pre)
         clock.add("collision", t)
 

@@ -24,23 +24,29 @@ def test_home_is_free_and_meshes_are_convex(name):
 
 @pytest.mark.parametrize("name", ["fr3", "panda", "ur5"])
 def test_ground_and_finger_depth(name):
-    """TCP at a grasp 3 cm above the soil: free. TCP 5 cm *below* the soil: the fingers are
-    allowed there (soil depth 10 cm) but the hand / wrist is not."""
+    """TCP at a grasp 3 cm above the soil: free. TCP 5 cm *below* the soil: near the grasp the
+    fingers may be there (soil depth 10 cm) but the hand / wrist may not; away from the grasp
+    (fingers_in_soil=False) the fingers keep the margin to the ground too."""
     r = load_robot(name)
     c = CollisionChecker(r, margin=0.01, finger_soil_depth=0.10)
     q_ok = solve_ik(r, pin.SE3(DOWN, np.array([0.5, 0.0, 0.03])))
-    assert not c.in_collision(q_ok), c.contacts(q_ok)
+    assert not c.in_collision(q_ok, fingers_in_soil=True), c.contacts(q_ok, True)
     q_deep = solve_ik(r, pin.SE3(DOWN, np.array([0.5, 0.0, -0.05])), q_seed=q_ok)
-    contacts = c.contacts(q_deep)
-    assert contacts and all(k.second == "ground" for k in contacts), contacts
     finger_geoms = {c.geom_model.geometryObjects[i].name for i in c._finger_geoms}
-    assert finger_geoms and not any(k.first in finger_geoms for k in contacts)
+    assert finger_geoms
+    soil = c.contacts(q_deep, fingers_in_soil=True)
+    assert soil and all(k.second == "ground" for k in soil), soil
+    assert not any(k.first in finger_geoms for k in soil)
+    strict = c.contacts(q_deep)
+    assert any(k.first in finger_geoms and k.second == "ground" for k in strict)
+    assert c.in_collision(q_deep) and c.in_collision(q_deep, fingers_in_soil=True)
     # fingers are still stopped by the deeper floor
     shallow = CollisionChecker(r, margin=0.01, finger_soil_depth=0.0)
-    assert any(k.first in finger_geoms for k in shallow.contacts(q_deep))
+    assert any(k.first in finger_geoms and k.second == "soil_floor"
+               for k in shallow.contacts(q_deep, fingers_in_soil=True))
     # a lower ground plane makes the same posture free
     c.set_ground(-0.3)
-    assert not c.in_collision(q_deep)
+    assert not c.in_collision(q_deep) and not c.in_collision(q_deep, fingers_in_soil=True)
 
 
 def test_self_collision_detected():

@@ -253,3 +253,13 @@ def test_camera_ray_approach_from_franky_sim_start():
         d = plan.poses["grasp"].translation - plan.poses["pregrasp"].translation
         np.testing.assert_allclose(d / np.linalg.norm(d), ray, atol=1e-12)
         np.testing.assert_allclose(plan.trajectory.sample(0.0)[0], q0)
+
+
+def test_fingers_may_enter_the_soil_but_not_the_hand():
+    """A half-buried tuber (grasp point 2 cm below the soil plane) is picked: the fingertips go
+    into the soil; 4 cm down the hand itself would touch the ground, which is refused."""
+    robot = load_robot("fr3")
+    plan = plan_pick(robot, Grasp([0.5, 0.0, -0.02], [1, 0, 0]))
+    assert plan.poses["grasp"].translation[2] == pytest.approx(-0.02)
+    with pytest.raises(NoFeasibleCandidateError, match="hand.*ground"):
+        plan_pick(robot, Grasp([0.5, 0.0, -0.04], [1, 0, 0]))
