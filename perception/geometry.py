@@ -108,8 +108,8 @@ def _split_component(comp: np.ndarray, cfg: SplitConfig) -> np.ndarray | None:
         n, lab = cv2.connectedComponents((dist > t).astype(np.uint8), connectivity=8)
         if n < 3:
             continue
-        peaks = ndimage.maximum(dist, lab, np.arange(1, n))
-        strong = np.flatnonzero((peaks >= t / cfg.neck_ratio) & (peaks >= cfg.min_radius_px)) + 1
+        # Blobs holding a pixel at least t / neck_ratio deep ("strong" lobes).
+        strong = np.unique(lab[dist >= max(t / cfg.neck_ratio, cfg.min_radius_px)])
         if strong.size < 2:
             continue
         markers = np.zeros(lab.shape, np.int32)
@@ -159,7 +159,7 @@ def instance_geometry(inst_id: int, roi_raw: np.ndarray, bbox: tuple[int, int, i
     s = (pts - c) @ axis
     # +1: extreme pixel centres are one pixel closer than the extreme pixel edges.
     length = float(s.max() - s.min() + 1.0)
-    width = _inscribed_diameter(filled, pts - (x, y))
+    width = _inscribed_diameter(filled, contours)
     H, W = image_shape[:2]
     touches = x == 0 or y == 0 or x + w >= W or y + h >= H
     d2 = np.sum((pts - c) ** 2, axis=1)
@@ -173,21 +173,23 @@ def instance_geometry(inst_id: int, roi_raw: np.ndarray, bbox: tuple[int, int, i
     return inst
 
 
-def _inscribed_diameter(filled: np.ndarray, contour_roi: np.ndarray) -> float:
+def _inscribed_diameter(filled: np.ndarray, contours: list[np.ndarray]) -> float:
     """Diameter (px) of the largest disc inside the region = max width ⟂ the local centre line.
 
     The fast 5×5 distance transform (~1% low) locates the disc; the exact radius is then the
-    distance from candidate centres near it to the nearest contour pixel, + ½ px to the edge.
+    distance from the 3×3 candidate centres around it to the outline polygon (through the
+    outermost pixel centres), + ½ px to the region's edge.
     """
     padded = cv2.copyMakeBorder(filled, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
-    dist = cv2.distanceTransform(padded, cv2.DIST_L2, 5)[1:-1, 1:-1]
-    r, c = np.unravel_index(int(np.argmax(dist)), dist.shape)
-    rr, cc = np.mgrid[max(r - 2, 0):r + 3, max(c - 2, 0):c + 3]
-    keep = (rr < dist.shape[0]) & (cc < dist.shape[1])
-    cand = np.stack([cc[keep], rr[keep]], axis=1).astype(float)
-    cand = cand[filled[cand[:, 1].astype(int), cand[:, 0].astype(int)] > 0]
-    d = np.sqrt(((cand[:, None, :] - contour_roi[None, :, :]) ** 2).sum(-1)).min(axis=1)
-    return float(2.0 * d.max() + 1.0)
+    dist = cv2.distanceTransform(padded, cv2.DIST_L2, 5)
+    _, _, _, (c, r) = cv2.minMaxLoc(dist)
+    best = 0.0
+    for dr in (-1, 0, 1):
+        for dc in (-1, 0, 1):
+            p = (float(c + dc - 1), float(r + dr - 1))
+            d = min((cv2.pointPolygonTest(cnt, p, True) for cnt in contours), key=abs)
+            best = max(best, d)
+    return float(2.0 * best + 1.0)
 
 
 def analyze_mask(mask: np.ndarray, threshold: float = 0.5, min_area: int = 200,
@@ -219,16 +221,19 @@ def analyze_mask(mask: np.ndarray, threshold: float = 0.5, min_area: int = 200,
         # Convex blobs are single tubers; only notched ones (bent, or touching) are swept.
         if split.enabled and _max_concavity(cnt) >= split.min_notch_px:
             parts = _split_component(comp, split)
-        pieces = [raw_roi] if parts is None else [
-            raw_roi & (parts[1:-1, 1:-1] == k) for k in range(1, int(parts.max()) + 1)]
-        for piece in pieces:
-            if int(piece.sum()) < min_area:
-                continue
-            pr = piece.astype(np.uint8)
-            ys, xs = np.nonzero(pr)
-            x0, y0 = int(xs.min()), int(ys.min())
-            sub = np.ascontiguousarray(pr[y0:ys.max() + 1, x0:xs.max() + 1])
-            bbox = (x + x0, y + y0, sub.shape[1], sub.shape[0])
+        if parts is None:
+            pieces = [(raw_roi, (x, y, w, h))]
+        else:
+            pieces = []
+            for k in range(1, int(parts.max()) + 1):
+                pr = (raw_roi & (parts[1:-1, 1:-1] == k)).astype(np.uint8)
+                if int(pr.sum()) < min_area:
+                    continue
+                ys, xs = np.nonzero(pr)
+                x0, y0 = int(xs.min()), int(ys.min())
+                sub = np.ascontiguousarray(pr[y0:ys.max() + 1, x0:xs.max() + 1])
+                pieces.append((sub, (x + x0, y + y0, sub.shape[1], sub.shape[0])))
+        for sub, bbox in pieces:
             conf = 1.0
             if prob is not None:
                 conf = float(prob[bbox[1]:bbox[1] + bbox[3], bbox[0]:bbox[0] + bbox[2]][sub > 0].mean())
@@ -266,7 +271,7 @@ def render_labels(instances: list[Instance2D], shape: tuple[int, int]) -> np.nda
 
 
 def cross_section(inst: Instance2D, pixel: np.ndarray, axis: np.ndarray,
-                  step: float = 0.25) -> tuple[np.ndarray, np.ndarray] | None:
+                  step: float = 0.5) -> tuple[np.ndarray, np.ndarray] | None:
     """Cross-section AB: the chord of the instance on the line through ``pixel`` ⟂ ``axis``.
 
     Returns end points (A, B) in pixels, or None when the line misses the instance. When
