@@ -166,6 +166,31 @@ def test_unoccluded_silhouette_matches_rendered_mask():
         assert hit.mean() > 0.99
 
 
+def test_banana_tubers_get_a_nearest_contour_point():
+    cfg = SceneConfig(class_probs={"A": 1.0}, banana_prob=1.0, n_tubers=(3, 3), clutter_density=(0.0, 0.0),
+                      touch_prob=0.0, overlap_prob=0.0)
+    outside = 0
+    for seed in range(2):
+        s = generate_scene((7, seed), config=cfg)
+        K = s.camera
+        for t in s.gt["tubers"]:
+            assert t["curvature"] >= 1.4 and t["shape_class"] == "A"
+            if not t["centroid_outside"]:
+                assert t["nearest_contour_pixel"] is None
+                continue
+            outside += 1
+            u, v = t["pixel"]
+            assert s.instance[int(round(v)), int(round(u))] != t["id"]
+            cu, cv = t["nearest_contour_pixel"]
+            ys, xs = np.nonzero(s.instance == t["id"])
+            assert s.instance[cv, cu] == t["id"]
+            assert np.hypot(cu - u, cv - v) <= np.hypot(xs - u, ys - v).min() + 1e-9
+            p = np.array(t["point_nearest_camera"])
+            assert p[2] == pytest.approx(float(s.depth_clean_m[cv, cu]), abs=1e-5)
+            assert K["fx"] * p[0] / p[2] + K["cx"] == pytest.approx(cu, abs=1e-3)
+    assert outside >= 2
+
+
 def test_rendering_matches_the_written_intrinsics():
     # A sphere's mask centroid and depth must match the pinhole model written to the YAML.
     W, H = 640, 480

@@ -137,15 +137,20 @@ def sample_clutter(rng: np.random.Generator, area: tuple[float, float, float, fl
         rgb = np.clip(base * rng.uniform(0.7, 0.95) + rng.normal(0, 0.02, 3), 0, 1)
         items.append(ClutterItem("clod", "ellipsoid", np.array([p[0], p[1], -size[2] * rng.uniform(0.2, 0.6)]),
                                  yaw_quat(rng.uniform(0, 2 * np.pi)), (*rgb, 1.0), size=size))
-    n_leaf = rng.poisson(3 * density)
+    n_leaf = rng.poisson(2.2 * density)
     for _ in range(n_leaf):
         length = rng.uniform(0.05, 0.11)
         x, y = rng.uniform(x0, x1), rng.uniform(y0, y1)
         v, f = leaf_mesh(rng, length)
         yaw = rng.uniform(0, 2 * np.pi)
         c, s = np.cos(yaw), np.sin(yaw)
-        foot = np.array([[x + c * px - s * py, y + s * px + c * py] for px, py in v[:, :2]])
-        z = max(top_height(px, py) for px, py in foot[:: max(1, len(foot) // 8)])
+        # A leaf whose middle lies on a tuber rests on top of it; otherwise it lies on the soil
+        # (a tuber edge then covers it) rather than floating flat at the tuber's height.
+        if top_height(x, y) > 0:
+            foot = np.array([[x + c * px - s * py, y + s * px + c * py] for px, py in v[:, :2]])
+            z = max(top_height(px, py) for px, py in foot[:: max(1, len(foot) // 8)])
+        else:
+            z = 0.0
         state = rng.random()
         if state < 0.5:  # fresh
             rgb = (rng.uniform(0.16, 0.26), rng.uniform(0.28, 0.4), rng.uniform(0.1, 0.18))

@@ -76,7 +76,8 @@ class SceneConfig:
     touch_prob: float = 0.25
     overlap_prob: float = 0.12
     clutter_density: tuple[float, float] = (0.4, 1.6)
-    class_probs: dict[str, float] | None = None
+    class_probs: dict[str, float] | None = None  # None: tuber.CLASS_PROBS
+    banana_prob: float | None = None  # share of strongly bent class A tubers; None: tuber.BANANA_PROB
     texture_size: int = 768
     bed_half: float = 0.55
     depth_noise: DepthNoise = field(default_factory=DepthNoise)
@@ -408,7 +409,7 @@ def generate_scene(rng_or_seed=0, width: int = 640, height: int = 480, config: S
     n = int(rng.integers(cfg.n_tubers[0], cfg.n_tubers[1] + 1))
     for k in range(1, n + 1):
         target = names[rng.choice(len(names), p=np.array(list(probs.values())) / sum(probs.values()))] if names else None
-        mesh = sample_tuber(rng, target)
+        mesh = sample_tuber(rng, target, banana_prob=cfg.banana_prob)
         tb = _place(rng, bed, mesh, region, cfg, len(bed.tubers) + 1)
         if tb is not None:
             bed.add(tb)

@@ -26,7 +26,8 @@ class DepthNoise:
     edge_jump_m: float = 0.006  # depth step counted as an edge
     edge_dropout: float = 0.35  # chance that an edge pixel is a hole
     flying: float = 0.25  # chance that a kept edge pixel is a fg/bg mix
-    speckle_rate: float = 0.0008  # hole seeds per pixel
+    speckle_rate: float = 0.0002  # hole blob seeds per pixel
+    pixel_dropout: float = 0.0005  # isolated invalid pixels
     min_range_m: float = 0.28
     max_range_m: float = 3.0
 
@@ -69,12 +70,16 @@ def apply_depth_noise(depth_m: np.ndarray, rng: np.random.Generator, fx: float,
             ok = cc >= 0
             holes[rows[sel][ok], cc[ok]] = True
 
-    # Speckle holes: seeds grown into small blobs (weak texture / specular spots).
-    seeds = (rng.random((h, w), dtype=np.float32) < params.speckle_rate).astype(np.uint8)
+    # Speckle holes: sparse seeds grown into fuzzy blobs of random size (weak IR texture,
+    # specular spots), plus isolated single-pixel dropouts.
+    seeds = rng.random((h, w), dtype=np.float32) < params.speckle_rate
     if seeds.any():
-        blob = cv2.dilate(seeds, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
-        keep = rng.random((h, w), dtype=np.float32) < 0.7
-        holes |= (blob > 0) & keep
+        ys, xs = np.nonzero(seeds)
+        blob = np.zeros((h, w), np.uint8)
+        for y, x, r in zip(ys, xs, rng.uniform(1.0, 4.5, len(ys))):
+            cv2.circle(blob, (int(x), int(y)), int(r), 1, -1)
+        holes |= (blob > 0) & (rng.random((h, w), dtype=np.float32) < 0.75)
+    holes |= rng.random((h, w), dtype=np.float32) < params.pixel_dropout
     noisy[holes | ~valid] = 0.0
     noisy[(noisy < params.min_range_m) | (noisy > params.max_range_m)] = 0.0
     return noisy.astype(np.float32)

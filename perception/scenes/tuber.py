@@ -70,23 +70,30 @@ class TuberMesh:
         return self.spec.curvature
 
 
-def sample_spec(rng: np.random.Generator, target_class: str | None = None) -> TuberSpec:
-    """Random spindle parameters for ``target_class`` (drawn from CLASS_PROBS when None)."""
+BANANA_PROB = 0.12  # share of class A tubers bent like a banana (centroid may leave the mask)
+
+
+def sample_spec(rng: np.random.Generator, target_class: str | None = None,
+                banana_prob: float | None = None) -> TuberSpec:
+    """Random spindle parameters for ``target_class`` (drawn from CLASS_PROBS when None).
+
+    ``banana_prob`` overrides BANANA_PROB (1.0: every class A tuber is strongly bent)."""
     if target_class is None:
         names = list(CLASS_PROBS)
         target_class = names[rng.choice(len(names), p=list(CLASS_PROBS.values()))]
     # (length range m, L/W range, curvature range) well inside each Table 4 region.
     if target_class == "A":
         length = rng.uniform(0.20, 0.28)
-        bent = rng.random()
-        # A third of the slender tubers are visibly bent; a few are thin banana shapes whose
-        # mask centroid falls outside the mask (the case seed 001's nearest-contour point is for).
-        if bent < 0.65:
-            curv, w_max = rng.uniform(1.0, 1.04), 0.085
-        elif bent < 0.88:
-            curv, w_max = rng.uniform(1.05, 1.12), 0.075
+        banana = BANANA_PROB if banana_prob is None else banana_prob
+        u = rng.random()
+        # Thin banana shapes: the mask centroid may fall outside the mask (the case seed 001's
+        # nearest-contour point is for); a quarter of the others are visibly bent.
+        if u < banana:
+            curv, w_max = rng.uniform(1.4, 1.6), 0.05
+        elif u < banana + (1 - banana) * 0.26:
+            curv, w_max = rng.uniform(1.03, 1.09), 0.075
         else:
-            curv, w_max = rng.uniform(1.18, 1.32), 0.058
+            curv, w_max = rng.uniform(1.0, 1.04), 0.085
         width = rng.uniform(0.045, min(w_max, length / 2.3))
         ratio = length / width
         bluntness = rng.uniform(0.4, 0.75)
@@ -223,13 +230,14 @@ def robust_class(length_m: float, width_m: float) -> str | None:
     return classes.pop() if len(classes) == 1 else None
 
 
-def sample_tuber(rng: np.random.Generator, target_class: str | None = None, max_tries: int = 50) -> TuberMesh:
+def sample_tuber(rng: np.random.Generator, target_class: str | None = None, max_tries: int = 50,
+                 banana_prob: float | None = None) -> TuberMesh:
     """A tuber mesh whose measured class equals the target class with a safe margin."""
     if target_class is None:
         names = list(CLASS_PROBS)
         target_class = names[rng.choice(len(names), p=list(CLASS_PROBS.values()))]
     for _ in range(max_tries):
-        mesh = build_mesh(sample_spec(rng, target_class), rng)
+        mesh = build_mesh(sample_spec(rng, target_class, banana_prob), rng)
         if robust_class(mesh.length_m, mesh.width_m) == target_class:
             return mesh
     from sp_motion.errors import SceneError
