@@ -30,7 +30,7 @@ import yaml
 from .cartesian import CartesianPath, cartesian_line
 from .collision import CollisionChecker, interpolate_joint_path
 from .errors import (CartesianPathError, CollisionError, InputError, NoFeasibleCandidateError,
-                     PlanningError, StartStateError, TimingError, UnreachableError)
+                     PlanningError, StartStateError, TimingError, UnreachableError, ValidationError)
 from .grasp import Grasp
 from .ik import IKSolver, seeds_for, validate_start
 from .robot import Robot, load_robot
@@ -343,8 +343,8 @@ class PickPlanner:
         assert last is not None
         raise last
 
-    def _complete(self, cand: GraspCandidate, d: float, q_pre: np.ndarray, q_start: np.ndarray,
-                  clock: _Clock):
+    def _complete(self, grasp: Grasp, cand: GraspCandidate, d: float, q_pre: np.ndarray,
+                  q_start: np.ndarray, clock: _Clock):
         """Lines, collisions and timing for one candidate at approach distance ``d``."""
         c = self.config
         poses = pick_poses(cand, d, c.lift_height, c.retreat)
@@ -370,50 +370,79 @@ class PickPlanner:
 
         t = time.perf_counter()
         lim, gp, sf = self.timing_limits, c.timing_gridpoints, c.timing_safety
+
+        def timed_line(line: CartesianPath):
+            return time_path(line.q, lim, path_points=line.points, path_speed_max=c.cartesian_speed,
+                             gridpoints=gp, safety=sf)
+
+        open_w, grip_w = self._open_width(grasp), self._grip_width(grasp)
         pieces = [("transfer", time_path(leg, lim, gridpoints=gp, safety=sf)) for leg in transfer]
-        for name in ("approach", "lift", "retreat"):
-            if name not in lines:
-                if name == "lift":
-                    pieces.append(("grasp", hold(q_grasp, self._close_duration())))
-                continue
-            line = lines[name]
-            pieces.append((name, time_path(line.q, lim, path_points=line.points,
-                                           path_speed_max=c.cartesian_speed, gridpoints=gp, safety=sf)))
-            if name == "approach":
-                pieces.append(("grasp", hold(q_grasp, self._close_duration())))
+        pieces.append(("approach", timed_line(lines["approach"])))
+        pieces.append(("grasp", hold(q_grasp, self._close_duration(open_w, grip_w))))
+        pieces += [(name, timed_line(lines[name])) for name in ("lift", "retreat") if name in lines]
         traj = Trajectory.from_pieces(pieces)
         clock.add("timing", t)
         seg = {s.name: s for s in traj.segments}
-        events = [GripperEvent(0.0, "open", self._open_width()),
-                  GripperEvent(seg["grasp"].t_start, "close", self._grip_width())]
+        events = [GripperEvent(0.0, "open", open_w), GripperEvent(seg["grasp"].t_start, "close", grip_w)]
         waypoints = {"transfer": np.vstack([transfer[0], *[leg[1:] for leg in transfer[1:]]]),
                      **{k: v.q for k, v in lines.items()}}
         return traj, events, poses, waypoints
 
-    def _open_width(self) -> float:
+    def _open_width(self, grasp: Grasp) -> float:
+        """Opening before the approach (m): object width + margin, or fully open if unknown."""
         g = self.robot.gripper
-        if self._grasp.width is None:
+        if grasp.width is None:
             return g.max_opening
-        return min(g.max_opening, self._grasp.width + self.config.gripper_open_margin)
+        return min(g.max_opening, grasp.width + self.config.gripper_open_margin)
 
-    def _grip_width(self) -> float:
+    def _grip_width(self, grasp: Grasp) -> float:
+        """Commanded closed width (m): slightly under the object width (force-limited grasp)."""
         if self.config.grip_width is not None:
             return float(self.config.grip_width)
-        if self._grasp.width is None:
+        if grasp.width is None:
             return 0.0
-        return max(0.0, self._grasp.width - self.config.grip_squeeze)
+        return max(0.0, grasp.width - self.config.grip_squeeze)
 
-    def _close_duration(self) -> float:
+    def _close_duration(self, open_w: float, grip_w: float) -> float:
+        """Seconds the arm rests at the grasp while the gripper closes (≥ 0.1 s)."""
         if self.config.gripper_close_duration is not None:
             return float(self.config.gripper_close_duration)
-        return max(0.1, self.robot.gripper.close_duration(self._open_width(), self._grip_width()))
+        return max(0.1, self.robot.gripper.close_duration(open_w, grip_w))
+
+    def _complete_any_distance(self, grasp, cand, d, q_pre, q_start, clock, outcome):
+        """Complete and validate ``cand`` at approach distance ``d``, else at the shorter ones
+        (down to the minimum); None (reason in ``outcome``) if none works."""
+        from .validate import validate_trajectory
+
+        c = self.config
+        dists = [x for x in approach_distances(c.approach_distance, c.min_approach_distance,
+                                               c.approach_distance_steps) if x <= d + 1e-12]
+        for j, dist in enumerate(dists):
+            try:
+                if j > 0:  # a shorter approach: new pre-grasp, seeded by the previous one
+                    t = time.perf_counter()
+                    pre = pick_poses(cand, dist, c.lift_height).pregrasp
+                    q_pre = self.ik.solve_many(pre, [q_pre, q_start], posture=q_start, what="pre-grasp").q
+                    clock.add("ik", t)
+                traj, events, poses, waypoints = self._complete(grasp, cand, dist, q_pre, q_start, clock)
+                t = time.perf_counter()
+                report = validate_trajectory(traj, self.robot.limits, dt=c.dt)
+                clock.add("validation", t)
+            except (UnreachableError, CartesianPathError, CollisionError, TimingError,
+                    ValidationError) as exc:
+                # ValidationError would be a timing bug; the plan is dropped, never returned
+                outcome.status, outcome.reason = "failed", str(exc)
+                continue
+            outcome.approach_distance = dist
+            return traj, events, poses, waypoints, report, dist
+        return None
 
     # --- main ------------------------------------------------------------------------------------
     def plan(self, grasp: Grasp, q_start=None) -> PickPlan:
         """Plan a pick of ``grasp`` (base frame) from ``q_start`` (default: home).
 
-        Raises StartStateError, InputError, NoFeasibleCandidateError (with every candidate's
-        reason; an UnreachableError), ValidationError (never expected: a bug guard).
+        Raises StartStateError, InputError, NoFeasibleCandidateError (an UnreachableError, with
+        every candidate's reason). A plan failing the 1 kHz validation is never returned.
         """
         clock = _Clock()
         robot, c = self.robot, self.config
@@ -424,7 +453,6 @@ class PickPlanner:
         if grasp.width is not None and grasp.width > robot.gripper.max_opening:
             raise InputError(f"object width {grasp.width * 1e3:.0f} mm exceeds the {robot.name} gripper's "
                              f"max opening {robot.gripper.max_opening * 1e3:.0f} mm")
-        self._grasp = grasp
         q_start = validate_start(robot, robot.q_home if q_start is None else q_start)
         if self.collision is not None and self.collision.in_collision(q_start):
             contacts = self.collision.contacts(q_start)
@@ -458,16 +486,10 @@ class PickPlanner:
             ranked.sort(key=lambda r: r[0])
             for i, (cost, k, d, q_pre) in enumerate(ranked):
                 o = outcomes[id(k)]
-                try:
-                    traj, events, poses, waypoints = self._complete(k, d, q_pre, q_start, clock)
-                except (CartesianPathError, CollisionError, TimingError) as exc:
-                    o.status, o.reason = "failed", str(exc)
+                result = self._complete_any_distance(grasp, k, d, q_pre, q_start, clock, o)
+                if result is None:
                     continue
-                t = time.perf_counter()
-                from .validate import validate_trajectory
-
-                report = validate_trajectory(traj, robot.limits, dt=c.dt)
-                clock.add("validation", t)
+                traj, events, poses, waypoints, report, d = result
                 o.status, o.reason = "chosen", ("lowest joint-space cost" if i == 0 else
                                                 "best remaining after better-ranked candidates failed")
                 for _, other, _, _ in ranked[i + 1:]:
