@@ -13,7 +13,10 @@ by ``safety`` and the result is checked densely (CHECK_SAMPLES per grid interval
 ``1 - (1 - safety)/2`` of the true limits; offending grid intervals are split (MAX_REFINEMENTS
 rounds), and if the check still fails the piece is slowed down uniformly (exact: scaling the
 path speed by λ scales qd by λ and qdd by λ²).  Straight 2-waypoint lines get the analytic
-trapezoid switch points as gridpoints, which makes them exactly time-optimal.
+trapezoid switch points as gridpoints, which makes them exactly time-optimal.  toppra has no
+jerk limits: with ``limit_jerk`` the time law is then averaged over a short window (see
+:class:`~sp_motion.trajectory.TimedPath`), which makes the acceleration continuous and bounds
+the jerk at the cost of that window (~4 ms for FR3) per piece.
 toppra is imported on first use (it pulls matplotlib, ~0.8 s).
 """
 
@@ -34,6 +37,8 @@ DEFAULT_GRIDPOINTS = 60
 MIN_POINTS_PER_INTERVAL = 2
 #: Rounds of splitting the grid intervals that fail the dense check.
 MAX_REFINEMENTS = 2
+#: Rounds of widening the smoothing window / slowing down for the jerk limit.
+MAX_SMOOTHING_ROUNDS = 6
 #: Samples per grid interval in the dense post-check.
 CHECK_SAMPLES = 4
 
@@ -185,15 +190,18 @@ def _check_inputs(waypoints, limits, path_points, path_speed_max, gridpoints, sa
 
 
 def time_path(waypoints, limits: JointLimits, *, path_points=None, path_speed_max=None,
-              gridpoints=None, safety: float = 0.98) -> TimedPath:
+              gridpoints=None, safety: float = 0.98, limit_jerk: bool = True) -> TimedPath:
     """Time-optimal rest-to-rest timing of the joint path through ``waypoints`` (N, nq) rad.
 
     ``path_points`` (N, 3) are the TCP positions (m) at the waypoints; with
     ``path_speed_max`` (m/s) the TCP speed along the path is capped.  ``gridpoints`` is
-    toppra's discretisation size (default ~100, waypoints always included).  ``safety``
+    toppra's discretisation size (default ~60, waypoints always included).  ``safety``
     scales the velocity/acceleration limits given to toppra (the returned piece is verified
-    against the unscaled limits).  Duplicate consecutive waypoints are dropped; a path of
-    zero length gives a zero-duration piece.  Raises :class:`TimingError`.
+    against the unscaled limits).  With ``limit_jerk`` the time law is smoothed by a moving
+    average (window ``qdd_max/qddd_max``, widened as needed) so that the acceleration is
+    continuous and the joint jerk stays within ``limits.qddd_max``; this adds the window
+    (a few ms) to the duration.  Duplicate consecutive waypoints are dropped; a path of zero
+    length gives a zero-duration piece.  Raises :class:`TimingError`.
     """
     wp, pp = _check_inputs(waypoints, limits, path_points, path_speed_max, gridpoints, safety)
     wp, pp = _dedupe(wp, pp)
@@ -235,18 +243,73 @@ def time_path(waypoints, limits: JointLimits, *, path_points=None, path_speed_ma
                               f"(joint {q_bad[0]} reaches {q_bad[1]:.6f} rad)")
         over = np.max(ratios, axis=1) > target  # per grid interval
         if not over.any():
-            return piece
+            break
         if attempt < MAX_REFINEMENTS:
             # split the offending intervals (toppra only enforces the limits at gridpoints)
             a, b = grid[:-1][over], grid[1:][over]
             extra = (a[:, None] + (b - a)[:, None] * (np.arange(1, 4) / 4.0)[None, :]).ravel()
             grid = np.union1d(grid, extra)
-    # Still over after refinement: slow the whole piece down uniformly.  Scaling every gridpoint
-    # speed by lam scales qd (and the TCP speed) by lam and qdd by lam^2 exactly.
-    r_vel = float(np.max(ratios[:, [0, 2]]))
-    r_acc = float(np.max(ratios[:, 1]))
-    lam = min(1.0, target / r_vel, np.sqrt(target / r_acc))
-    return TimedPath(wp, s, path.cspl, piece.gridpoints, piece.sd * lam)
+    else:
+        # Still over after refinement: slow the whole piece down uniformly.  Scaling every
+        # gridpoint speed by lam scales qd (and the TCP speed) by lam and qdd by lam^2 exactly.
+        piece = piece.with_time_law(sd=piece.sd * _slowdown(ratios.max(axis=0), target))
+    if not limit_jerk:
+        return piece
+    return _smooth(piece, limits, arc, path_speed_max, target)
+
+
+def _slowdown(r, target: float) -> float:
+    """Uniform path-speed factor bringing ratios r = (vel, acc, tcp[, jerk]) under target."""
+    lam = min(1.0, target / max(r[0], r[2], 1e-300), np.sqrt(target / max(r[1], 1e-300)))
+    if len(r) > 3 and r[3] > target:
+        lam = min(lam, np.cbrt(target / r[3]))
+    return lam
+
+
+def _smooth(base: TimedPath, limits: JointLimits, arc, path_speed_max, target: float) -> TimedPath:
+    """Moving-average the time law so |jerk| <= qddd_max; keep vel/acc/TCP limits (checked).
+
+    A window w bounds the path jerk by (max sdd - min sdd)/w; since |dq/ds|·|sdd| <= qdd_max
+    this gives joint jerk <= 2·qdd_max/w (plus smaller curvature terms, checked densely).
+    """
+    # start from the window a trapezoid needs (sdd steps by one acceleration); a bang-bang
+    # switch (two accelerations) then widens it
+    w = float(np.max(limits.qdd_max / limits.qddd_max))
+    # predict the dominant jerk term |dq/ds|·|sdd(t) - sdd(t - w)|/w on the unsmoothed law, so
+    # that the (dearer) full check usually passes on the first round
+    bp = np.union1d(base.t_grid, base.t_grid + w)[:-1]
+    s1, _, u1, _ = base._base(bp)
+    u0 = base._base(bp - w)[2]
+    dom = np.max(np.abs(base._dq(s1) * ((u1 - u0) / w)[:, None]) / limits.qddd_max)
+    if dom > target:
+        w *= dom / target * 1.01
+    for _ in range(MAX_SMOOTHING_ROUNDS):
+        piece = base.with_time_law(smoothing=w)
+        r = _peak_ratios(piece, limits, arc, path_speed_max)
+        if r.max() <= target:
+            return piece
+        if r[3] > target:  # jerk: dominated by the 1/w term
+            w *= r[3] / target * 1.02
+        if max(r[0], r[1], r[2]) > target:
+            base = base.with_time_law(sd=base.sd * _slowdown(r[:3], target) * 0.999)
+    raise TimingError(f"could not bring the jerk within limits (peak {r[3]:.2f} x limit with a "
+                      f"{w * 1e3:.1f} ms smoothing window)")
+
+
+def _peak_ratios(piece: TimedPath, limits: JointLimits, arc, path_speed_max) -> np.ndarray:
+    """Peak (|qd|/qd_max, |qdd|/qdd_max, TCP speed/cap, |qddd|/qddd_max) over dense samples."""
+    bp = piece.breakpoints  # twice as many as gridpoints: fewer samples between them
+    frac = np.arange(CHECK_SAMPLES // 2 + 1) / (CHECK_SAMPLES // 2 + 1)
+    t = np.append((bp[:-1, None] + np.diff(bp)[:, None] * frac[None, :]).ravel(), bp[-1] * (1 - 1e-12))
+    _, qd, qdd, qddd = piece._kinematics(t, jerk=True)
+    r = np.zeros(4)
+    r[0] = np.max(np.abs(qd) / limits.qd_max)
+    r[1] = np.max(np.abs(qdd) / limits.qdd_max)
+    if arc is not None:
+        s, sd, _ = piece.path_position(t)
+        r[2] = np.max(np.abs(arc(s, 1)) * sd) / float(path_speed_max)
+    r[3] = np.max(np.abs(qddd) / limits.qddd_max)
+    return r
 
 
 def _solve(constraints, path, wp, s, grid) -> TimedPath:
@@ -258,7 +321,7 @@ def _solve(constraints, path, wp, s, grid) -> TimedPath:
                           f"{s[-1]:.4g} rad): not controllable or numerically ill-conditioned")
     sd[0] = sd[-1] = 0.0
     try:
-        return TimedPath(wp, s, path.cspl, grid, sd)
+        return TimedPath(wp, s, path.cspl, grid, sd, derivatives=(path.cspld, path.cspldd))
     except Exception as exc:  # degenerate time law
         raise TimingError(f"toppra returned an unusable time law: {exc}") from None
 

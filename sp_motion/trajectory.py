@@ -72,29 +72,39 @@ def _as_times(t) -> tuple[np.ndarray, bool]:
 
 
 class TimedPath:
-    """One rest-to-rest piece: ``q(t) = path(s(t))`` with a constant-acceleration time law.
+    """One rest-to-rest piece: ``q(t) = path(s(t))``.
+
+    The time law is toppra's constant-acceleration parametrization ``s_b(t)`` (path speed
+    ``sd`` at the gridpoints, constant path acceleration between them), optionally smoothed by
+    a moving average over ``smoothing`` seconds: ``s(t) = (1/w) ∫_{t-w}^{t} s_b``.  The average
+    keeps the path, starts and ends at rest with zero acceleration, bounds the path jerk by
+    ``2·max|sdd_b|/w`` and lengthens the piece by exactly ``w``.
 
     Build it with :func:`sp_motion.timing.time_path` or :func:`hold`.  Attributes (read-only):
     ``waypoints`` (N, nq) joint waypoints the path interpolates (duplicates removed),
-    ``s_waypoints`` (N,) their path coordinates, ``gridpoints`` (K,) toppra's path
-    discretisation, ``sd`` (K,) path speed at the gridpoints, ``t_grid`` (K,) the times
-    at which the gridpoints are passed, ``duration`` (s).
+    ``s_waypoints`` (N,) their path coordinates (rad), ``gridpoints`` (K,) toppra's path
+    discretisation, ``sd`` (K,) path speed at the gridpoints, ``t_grid`` (K,) the times at
+    which the unsmoothed law passes the gridpoints, ``smoothing`` (s), ``duration`` (s).
     """
 
     def __init__(self, waypoints: np.ndarray, s_waypoints: np.ndarray, spline,
-                 gridpoints: np.ndarray, sd: np.ndarray):
+                 gridpoints: np.ndarray, sd: np.ndarray, smoothing: float = 0.0,
+                 derivatives=None):
         self.waypoints = np.asarray(waypoints, dtype=float)
         self.s_waypoints = np.asarray(s_waypoints, dtype=float)
         self._q = spline  # scipy CubicSpline q(s) or None for a hold
         self.gridpoints = np.asarray(gridpoints, dtype=float)
         self.sd = np.asarray(sd, dtype=float)
+        self.smoothing = float(smoothing)
         if spline is None:
             self._dq = self._ddq = None
             self.t_grid = np.asarray(self.gridpoints, dtype=float)  # [0, duration]
             self._u = np.zeros(max(self.t_grid.size - 1, 0))
+            self.smoothing = 0.0
         else:
-            self._dq = spline.derivative(1)
-            self._ddq = spline.derivative(2)
+            if derivatives is None:
+                derivatives = (spline.derivative(1), spline.derivative(2))
+            self._dq, self._ddq = derivatives
             ds = np.diff(self.gridpoints)
             vsum = self.sd[:-1] + self.sd[1:]
             if np.any(vsum <= 0):
@@ -102,13 +112,24 @@ class TimedPath:
                                  "consecutive gridpoints)")
             # constant path acceleration u on each grid interval: sd^2 is linear in s there
             self._u = 0.5 * (self.sd[1:] ** 2 - self.sd[:-1] ** 2) / ds
-            self.t_grid = np.concatenate(([0.0], np.cumsum(2.0 * ds / vsum)))
+            dt = 2.0 * ds / vsum
+            self.t_grid = np.concatenate(([0.0], np.cumsum(dt)))
+            # running integral of s_b(t) at the grid times (for the moving average)
+            piece = self.gridpoints[:-1] * dt + self.sd[:-1] * dt**2 / 2 + self._u * dt**3 / 6
+            self._S = np.concatenate(([0.0], np.cumsum(piece)))
         for a in (self.waypoints, self.s_waypoints, self.gridpoints, self.sd, self.t_grid):
             a.setflags(write=False)
 
+    def with_time_law(self, sd=None, smoothing=None) -> "TimedPath":
+        """Same path, other gridpoint speeds and/or smoothing window (s)."""
+        return TimedPath(self.waypoints, self.s_waypoints, self._q, self.gridpoints,
+                         self.sd if sd is None else sd,
+                         self.smoothing if smoothing is None else smoothing,
+                         derivatives=(self._dq, self._ddq))
+
     @property
     def duration(self) -> float:
-        return float(self.t_grid[-1]) if self.t_grid.size else 0.0
+        return float(self.t_grid[-1]) + self.smoothing if self.t_grid.size else 0.0
 
     @property
     def nq(self) -> int:
@@ -122,49 +143,100 @@ class TimedPath:
     def q_end(self) -> np.ndarray:
         return self.waypoints[-1].copy()
 
-    def path_position(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Path coordinate and its derivatives (s, sd, sdd) at times ``t`` (s), as 1-D arrays."""
-        t = np.atleast_1d(np.asarray(t, dtype=float))
-        if self._q is None or self.t_grid.size < 2:
-            z = np.zeros_like(t)
-            return z, z.copy(), z.copy()
-        tc = np.clip(t, 0.0, self.t_grid[-1])
+    @property
+    def breakpoints(self) -> np.ndarray:
+        """Times (s) where the path acceleration may jump or kink: t_grid and t_grid + w."""
+        if self.smoothing == 0.0:
+            return self.t_grid.copy()
+        return np.union1d(self.t_grid, self.t_grid + self.smoothing)
+
+    def _base(self, t: np.ndarray):
+        """Unsmoothed law at t: (s, sd, sdd, integral of s from 0); at rest outside [0, T)."""
+        T = self.t_grid[-1]
+        tc = np.clip(t, 0.0, T)
         i = np.clip(np.searchsorted(self.t_grid, tc, side="right") - 1, 0, self._u.size - 1)
         dt = tc - self.t_grid[i]
         u = self._u[i]
-        s = self.gridpoints[i] + self.sd[i] * dt + 0.5 * u * dt * dt
-        sd = self.sd[i] + u * dt
-        # at rest outside [0, duration) (right-continuous convention)
-        outside = (t < 0.0) | (t >= self.t_grid[-1])
-        sd = np.where(outside, 0.0, np.maximum(sd, 0.0))
+        s0, v0 = self.gridpoints[i], self.sd[i]
+        s = s0 + v0 * dt + 0.5 * u * dt * dt
+        S = self._S[i] + s0 * dt + v0 * dt * dt / 2 + u * dt**3 / 6
+        outside = (t < 0.0) | (t >= T)
+        sd = np.where(outside, 0.0, np.maximum(v0 + u * dt, 0.0))
         u = np.where(outside, 0.0, u)
+        s[t >= T] = self.gridpoints[-1]
+        # rest before/after: s stays at the end values, the integral grows linearly
+        S = S + np.where(t > T, self.gridpoints[-1] * (t - T), 0.0) \
+              + np.where(t < 0.0, self.gridpoints[0] * t, 0.0)
+        return s, sd, u, S
+
+    def _law(self, t: np.ndarray):
+        """(s, sd, sdd, sddd) at 1-D times t, smoothing applied; at rest outside [0, duration)."""
+        if self._q is None or self.t_grid.size < 2:
+            z = np.zeros_like(t)
+            return z, z.copy(), z.copy(), z.copy()
+        w = self.smoothing
+        if w == 0.0:
+            s, sd, u, _ = self._base(t)
+            j = np.zeros_like(t)
+        else:
+            s1, sd1, u1, S1 = self._base(t)
+            s0, sd0, u0, S0 = self._base(t - w)
+            s, sd, u, j = (S1 - S0) / w, (s1 - s0) / w, (sd1 - sd0) / w, (u1 - u0) / w
+            rest = (t < 0.0) | (t >= self.duration)
+            sd[rest] = 0.0
+            u[rest] = 0.0
+            j[rest] = 0.0
+            sd = np.maximum(sd, 0.0)
         s = np.clip(s, self.gridpoints[0], self.gridpoints[-1])
-        s[t >= self.t_grid[-1]] = self.gridpoints[-1]  # exactly at the end, not round-off short
-        return s, sd, u
+        s[t >= self.duration] = self.gridpoints[-1]  # exactly at the end, not round-off short
+        s[t <= 0.0] = self.gridpoints[0]
+        return s, sd, u, j
+
+    def path_position(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Path coordinate and its derivatives (s, sd, sdd) at times ``t`` (s), as 1-D arrays."""
+        return self._law(np.atleast_1d(np.asarray(t, dtype=float)))[:3]
+
+    def path_jerk(self, t) -> np.ndarray:
+        """Path jerk d³s/dt³ at ``t`` (piecewise constant; 0 without smoothing)."""
+        return self._law(np.atleast_1d(np.asarray(t, dtype=float)))[3]
 
     def sample(self, t):
         """Joint position, velocity, acceleration at ``t``: (nq,) each for a scalar, else (M, nq)."""
         ts, scalar = _as_times(t)
-        if self._q is None:
-            q = np.broadcast_to(self.waypoints[0], (ts.size, self.nq)).copy()
-            qd = np.zeros_like(q)
-            qdd = np.zeros_like(q)
-        else:
-            s, sd, u = self.path_position(ts)
-            dq = self._dq(s)
-            q = self._q(s)
-            qd = dq * sd[:, None]
-            qdd = self._ddq(s) * (sd * sd)[:, None] + dq * u[:, None]
-            # pin the endpoints exactly on the waypoints (no spline round-off at the joins)
-            q[s <= self.gridpoints[0]] = self.waypoints[0]
-            q[s >= self.gridpoints[-1]] = self.waypoints[-1]
+        q, qd, qdd = self._kinematics(ts, jerk=False)
         if scalar:
             return q[0], qd[0], qdd[0]
         return q, qd, qdd
 
+    def sample_jerk(self, t) -> np.ndarray:
+        """Joint jerk (M, nq) at times ``t``: d3q/ds3 sd^3 + 3 d2q/ds2 sd sdd + dq/ds sddd."""
+        ts, _ = _as_times(t)
+        return self._kinematics(ts, jerk=True)[3]
+
+    def _kinematics(self, ts: np.ndarray, jerk: bool):
+        if self._q is None:
+            q = np.broadcast_to(self.waypoints[0], (ts.size, self.nq)).copy()
+            z = np.zeros_like(q)
+            return (q, z, z.copy(), z.copy()) if jerk else (q, z, z.copy())
+        s, sd, u, j = self._law(ts)
+        dq = self._dq(s)
+        ddq = self._ddq(s)
+        q = self._q(s)
+        qd = dq * sd[:, None]
+        qdd = ddq * (sd * sd)[:, None] + dq * u[:, None]
+        # pin the endpoints exactly on the waypoints (no spline round-off at the joins)
+        q[s <= self.gridpoints[0]] = self.waypoints[0]
+        q[s >= self.gridpoints[-1]] = self.waypoints[-1]
+        if not jerk:
+            return q, qd, qdd
+        qddd = (self._q(s, 3) * (sd**3)[:, None] + 3.0 * ddq * (sd * u)[:, None]
+                + dq * j[:, None])
+        return q, qd, qdd, qddd
+
     def __repr__(self) -> str:
         return (f"TimedPath(duration={self.duration:.4f} s, nq={self.nq}, "
-                f"waypoints={len(self.waypoints)}, gridpoints={len(self.gridpoints)})")
+                f"waypoints={len(self.waypoints)}, gridpoints={len(self.gridpoints)}, "
+                f"smoothing={self.smoothing * 1e3:.1f} ms)")
 
 
 def hold(q, duration: float) -> TimedPath:

@@ -12,7 +12,9 @@ Checks on the samples ``t_k, q_k, qd_k, qdd_k`` (rad, rad/s, rad/s²):
   because a time-optimal trajectory's acceleration jumps (bang-bang); the mean of a
   piecewise-smooth signal over an interval still lies between its end values up to the
   variation inside the interval;
-* starts and ends at rest (``qd = 0``).
+* starts and ends at rest (``qd = 0``);
+* jerk ``|qdd_{k+1} - qdd_k|/dt <= qddd_max`` (``check_jerk``; time_path's default
+  ``limit_jerk`` time law satisfies it, a raw toppra law does not).
 
 :func:`validate_trajectory` raises :class:`ValidationError` naming joint, time and value, and
 returns a :class:`ValidationReport` with the largest ratio to each limit otherwise.
@@ -54,7 +56,7 @@ class ValidationReport:
     q_ratio: np.ndarray       # (nq,) max |q - centre| / half range
     qd_ratio: np.ndarray      # (nq,) max |qd| / qd_max
     qdd_ratio: np.ndarray     # (nq,) max |qdd| / qdd_max
-    qddd_ratio: np.ndarray    # (nq,) max |finite-difference jerk| / qddd_max (informational)
+    qddd_ratio: np.ndarray    # (nq,) max |finite-difference jerk| / qddd_max
     fd_vel_error: float       # largest bracket excess of the mean velocity (rad/s)
     fd_acc_error: float       # largest bracket excess of the mean acceleration (rad/s²)
     joint_names: list[str] = field(default_factory=list)
@@ -95,7 +97,7 @@ def _first(mask: np.ndarray):
 
 
 def validate_samples(t, q, qd, qdd, limits: JointLimits, *, joint_names=None,
-                     tol: Tolerances | None = None) -> ValidationReport:
+                     tol: Tolerances | None = None, check_jerk: bool = True) -> ValidationReport:
     """Validate uniformly sampled trajectory arrays (M,) and (M, nq); see the module doc."""
     tol = tol or Tolerances()
     t = np.asarray(t, dtype=float)
@@ -174,7 +176,14 @@ def validate_samples(t, q, qd, qdd, limits: JointLimits, *, joint_names=None,
             _fail(f"velocity at the {where} (must be at rest)", j, t[k], qd[k, j], 0.0, names,
                   "rad/s")
 
-    jerk = _colmax(np.abs(np.diff(qdd, axis=0))) / h_max
+    # jerk: (qdd_{k+1} - qdd_k)/dt is the mean jerk over the interval, so it is <= the peak
+    # jerk when qdd is continuous; a jump in qdd (unsmoothed toppra law) shows up as huge.
+    dqdd = np.abs(np.diff(qdd, axis=0))
+    jerk = _colmax(dqdd) / h_max
+    if check_jerk and np.any(jerk > limits.qddd_max * (1 + tol.rel)):
+        lim_step = h[:, None] * limits.qddd_max * (1 + tol.rel)
+        k, j = _first(dqdd > lim_step)
+        _fail("jerk", j, t[k], dqdd[k, j] / h[k], limits.qddd_max[j], names, "rad/s³")
     return ValidationReport(
         n_samples=int(t.size), dt=dt, duration=float(t[-1] - t[0]),
         q_ratio=q_ratio, qd_ratio=qd_ratio, qdd_ratio=qdd_ratio,
@@ -184,7 +193,7 @@ def validate_samples(t, q, qd, qdd, limits: JointLimits, *, joint_names=None,
 
 
 def validate_trajectory(traj, limits: JointLimits, dt: float = 1e-3, *, tol: Tolerances | None = None,
-                        joint_names=None) -> ValidationReport:
+                        joint_names=None, check_jerk: bool = True) -> ValidationReport:
     """Sample ``traj`` every ``dt`` s and validate it against ``limits``.
 
     ``traj`` is a :class:`~sp_motion.trajectory.Trajectory` (or anything with
@@ -200,4 +209,5 @@ def validate_trajectory(traj, limits: JointLimits, dt: float = 1e-3, *, tol: Tol
         t, q, qd, qdd = traj.t, traj.q, traj.qd, traj.qdd
     else:
         t, q, qd, qdd = traj.sample_uniform(dt)
-    return validate_samples(t, q, qd, qdd, limits, joint_names=joint_names, tol=tol)
+    return validate_samples(t, q, qd, qdd, limits, joint_names=joint_names, tol=tol,
+                            check_jerk=check_jerk)

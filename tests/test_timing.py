@@ -59,6 +59,29 @@ def test_random_paths_stay_within_limits_at_1khz(kind):
         validate_trajectory(Trajectory.from_pieces([("p", piece)]), lim)
 
 
+@pytest.mark.parametrize("kind", ["smooth", "walk"])
+def test_jerk_limited_timing_at_1khz(kind):
+    """Continuous acceleration, finite-difference jerk within qddd_max, other limits kept."""
+    rng = np.random.default_rng(21 if kind == "smooth" else 22)
+    dt = 1e-3
+    for _ in range(12):
+        n = NQ
+        lim = JointLimits(np.full(n, -2.8), np.full(n, 2.8), rng.uniform(0.3, 3.0, n),
+                          rng.uniform(0.5, 20.0, n), rng.uniform(300.0, 8000.0, n))
+        piece = time_path(random_path(rng, kind), lim)
+        t = np.arange(0.0, piece.duration + dt, dt)
+        _, qd, qdd = piece.sample(t)
+        assert np.all(np.abs(qd) <= lim.qd_max) and np.all(np.abs(qdd) <= lim.qdd_max)
+        fd_jerk = np.abs(np.diff(qdd, axis=0)) / dt
+        assert np.all(fd_jerk <= lim.qddd_max), (fd_jerk / lim.qddd_max).max()
+        assert not qdd[0].any() and not qdd[-1].any()  # starts and ends with zero acceleration
+        # the analytic jerk agrees with the finite differences of qdd (mid-interval values)
+        j = piece.sample_jerk(t[:-1] + dt / 2)
+        # (they differ only in the few intervals that contain a jump of the jerk)
+        err = np.abs(np.diff(qdd, axis=0) / dt - j) / lim.qddd_max
+        assert np.median(err) < 1e-3 and np.mean(err > 0.01) < 0.05
+
+
 def test_passes_through_the_waypoints():
     rng = np.random.default_rng(3)
     lim = limits()
@@ -79,10 +102,14 @@ def test_straight_line_matches_analytic_trapezoid(scale):
         lim = random_limits(rng)
         q0 = rng.uniform(-1.0, 1.0, NQ)
         q1 = np.clip(q0 + scale * rng.uniform(-1.0, 1.0, NQ), -2.7, 2.7)
-        piece = time_path(np.array([q0, q1]), lim, safety=0.98)
+        piece = time_path(np.array([q0, q1]), lim, safety=0.98, limit_jerk=False)
         expected = straight_line_duration(q0, q1, lim, safety=0.98)
         assert abs(piece.duration - expected) < 1e-3, (piece.duration, expected)
         assert piece.duration >= expected - 1e-9  # never faster than the optimum
+        # jerk-limited: the same trapezoid, moving-averaged over the window -> exactly + w
+        smooth = time_path(np.array([q0, q1]), lim, safety=0.98)
+        assert smooth.smoothing > 0
+        assert smooth.duration == pytest.approx(piece.duration + smooth.smoothing, abs=1e-12)
 
 
 def test_trapezoid_reference_regimes():
@@ -151,7 +178,7 @@ def test_sampling_matches_toppra_const_accel_evaluator():
 
     rng = np.random.default_rng(4)
     wp = random_path(rng, "smooth")
-    piece = time_path(wp, limits())
+    piece = time_path(wp, limits(), limit_jerk=False)
     path = toppra.SplineInterpolator(piece.s_waypoints, piece.waypoints)
     ref = toppra.ParametrizeConstAccel(path, piece.gridpoints, piece.sd)
     assert ref.duration == pytest.approx(piece.duration, rel=1e-12)

@@ -96,3 +96,14 @@ def test_tighter_limits_fail_and_tolerances_are_respected():
         validate_trajectory(traj, LIM.scaled(acceleration=0.9))
     # the same plan passes a check with the slack it needs
     validate_trajectory(traj, LIM.scaled(acceleration=0.9), tol=Tolerances(rel=0.2))
+
+
+def test_jerk_is_checked():
+    q0, q1 = np.zeros(NQ), np.array([0.5, -0.4, 0.8])
+    raw = Trajectory.from_pieces([("t", time_path(np.array([q0, q1]), LIM, limit_jerk=False))])
+    with pytest.raises(ValidationError, match="jerk of joint"):
+        validate_trajectory(raw, LIM)  # bang-bang acceleration jumps
+    rep = validate_trajectory(raw, LIM, check_jerk=False)
+    assert rep.max_ratios["qddd"] > 1.0
+    smooth = validate_trajectory(plan(), LIM)
+    assert 0.5 < smooth.max_ratios["qddd"] <= 1.0
