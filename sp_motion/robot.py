@@ -239,10 +239,8 @@ class Robot:
                 origin = ET.SubElement(j, "origin")
             xyz = _floats(origin.get("xyz"), 3)
             rpy = _floats(origin.get("rpy"), 3)
-            axis_el = j.find("axis")
-            axis = _floats(axis_el.get("xyz") if axis_el is not None else None, 3, 0.0)
-            if axis_el is None:
-                axis = np.array([1.0, 0.0, 0.0])
+            axis_el = j.find("axis")  # URDF default axis: x
+            axis = _floats(axis_el.get("xyz"), 3) if axis_el is not None else np.array([1.0, 0.0, 0.0])
             lim = j.find("limit")
             upper = float(lim.get("upper", finger_open)) if lim is not None else finger_open
             xyz = xyz + _rpy_matrix(rpy) @ (axis * min(finger_open, upper))
