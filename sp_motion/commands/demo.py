@@ -57,8 +57,10 @@ class _Stages:
             self.ms[name] = self.ms.get(name, 0.0) + (time.perf_counter() - t0) * 1e3
 
 
-def _segment(data, mode: str) -> tuple[np.ndarray, str]:
-    """(mask, description): the shipped model's saliency, or the ground-truth mask."""
+def segmentation_mask(data, mode: str = "auto") -> tuple[np.ndarray, str]:
+    """(mask, description) for a scene (``perception.scenes.io.SceneData``): the shipped
+    model's saliency ("model"), the ground-truth mask ("gt"), or the model when one is shipped
+    and the ground truth otherwise ("auto")."""
     if mode in ("auto", "model"):
         try:
             from perception.segment import SHIPPED_CHECKPOINT, predict_saliency
@@ -74,16 +76,18 @@ def _segment(data, mode: str) -> tuple[np.ndarray, str]:
     return data.mask, "ground-truth mask (no shipped model)" if mode == "auto" else "ground-truth mask"
 
 
-def _plan_best(robot, detections, q_start, config, stages):
-    """Plan for each accepted detection in score order until one works.
-    Returns (index, plan, attempts) with attempts = [(index, "planned"|reason)]."""
+def plan_first_feasible(robot, detections, q_start=None, config=None, stages: "_Stages | None" = None):
+    """Plan for each detection (best score first) until one works: the best grasp may be
+    unreachable, the next one not. Returns (index, plan, attempts) with attempts =
+    [(index, "planned" | "<Error>: reason")]; index and plan are None when none works."""
     from ..plan import plan_pick
 
+    stages = stages or _Stages()
     attempts = []
     for i, det in enumerate(detections):
         try:
             plan = stages.run("plan", plan_pick, robot, det.grasp, q_start=q_start, config=config)
-        except PlanningError as exc:
+        except (PlanningError, InputError) as exc:  # InputError: e.g. wider than the gripper
             attempts.append((i, f"{type(exc).__name__}: {exc}"))
             continue
         attempts.append((i, "planned"))
@@ -125,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
 
     scene = stages.run("scene", Scene.from_folder, folder, args.stem)
     data = scene.data
-    mask, seg_source = stages.run("segmentation", _segment, data, args.segmentation)
+    mask, seg_source = stages.run("segmentation", segmentation_mask, data, args.segmentation)
     result = stages.run("detection", detect, data.rgb, data.depth_m, scene.camera, mask=mask,
                         method=args.method, axis=args.axis)
     if not result.detections and args.segmentation == "auto" and not seg_source.startswith("ground"):
@@ -133,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
         seg_source += "; found no graspable tuber, fell back to the ground-truth mask"
         result = stages.run("detection", detect, data.rgb, data.depth_m, scene.camera, mask=data.mask,
                             method=args.method, axis=args.axis)
-    index, plan, attempts = _plan_best(robot, result.detections, q_start, config, stages)
+    index, plan, attempts = plan_first_feasible(robot, result.detections, q_start, config, stages)
 
     grasps_doc = result.to_dict()
     grasps_doc.update({"scene": scene.name, "segmentation": seg_source, "chosen": index,

@@ -11,16 +11,18 @@ Quick use::
 Modules: ``server`` (meshcat server lifecycle), ``offline`` (server-less window for exports),
 ``robot`` (pinocchio MeshcatVisualizer wrapper), ``scene`` (soil, tubers, point cloud, camera,
 grasps, paths), ``animation`` (plan -> meshcat Animation), ``html`` (self-contained HTML),
-``viewer`` (PickViewer, tying them together).
+``sequence`` (several picks back to back), ``viewer`` (PickViewer, tying them together).
 """
 
-from .animation import gripper_width, plan_animation
+from .animation import Carry, gripper_width, plan_animation
 from .html import export_html
 from .offline import OfflineWindow, offline_visualizer
 from .robot import RobotViz
 from .scene import Scene, Tuber, point_cloud
+from .sequence import PlanSequence
 from .server import MeshcatServer
 from .viewer import PickViewer
 
 __all__ = ["MeshcatServer", "OfflineWindow", "offline_visualizer", "RobotViz", "Scene", "Tuber",
-           "point_cloud", "plan_animation", "gripper_width", "export_html", "PickViewer"]
+           "point_cloud", "plan_animation", "gripper_width", "Carry", "PlanSequence", "export_html",
+           "PickViewer"]

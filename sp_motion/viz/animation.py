@@ -7,6 +7,8 @@ static HTML replays the pick by itself. Times in seconds; keyframe k is at t = k
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import meshcat
 import numpy as np
 
@@ -58,22 +60,33 @@ def sample_times(duration: float, fps: float) -> np.ndarray:
     return t if t[-1] >= duration - 1e-9 else np.append(t, duration)
 
 
+@dataclass
+class Carry:
+    """A scene node moved by the gripper: at rest at ``T0`` (4×4 ``world_T_node``) until
+    ``t_attach`` (s), then rigidly attached to the TCP; hidden from ``t_hide`` on (if given,
+    e.g. "dropped in the bin" at the end of its pick in a sequence)."""
+
+    node: str
+    T0: np.ndarray
+    t_attach: float
+    t_hide: float | None = None
+
+
 def plan_animation(robot_viz: RobotViz, plan, *, fps: float = 30.0,
-                   carried: dict[str, np.ndarray] | None = None,
+                   carried: list[Carry] | None = None,
                    marker: str | None = None) -> meshcat.animation.Animation:
     """Keyframes of ``plan`` (anything with ``.trajectory.sample(t)`` or ``.sample(t)`` returning
-    (q, qd, qdd)) for the robot's geometry, its fingers (from the gripper events), the nodes in
-    ``carried`` (node path -> 4×4 ``world_T_node`` at rest; they follow the TCP after the grasp)
-    and an optional ``marker`` node placed at the TCP.
+    (q, qd, qdd)) for the robot's geometry, its fingers (from the gripper events), the
+    :class:`Carry` nodes and an optional ``marker`` node placed at the TCP.
     """
     traj = getattr(plan, "trajectory", plan)
     duration = float(getattr(traj, "duration", getattr(plan, "duration", 0.0)))
     times = sample_times(duration, fps)
     anim = meshcat.animation.Animation(default_framerate=fps)
-    t_grasp = grasp_time(plan)
-    T_tcp_grasp = None
-    if carried and t_grasp is not None:
-        T_tcp_grasp = robot_viz.tcp_pose(traj.sample(t_grasp)[0]).homogeneous
+    carried = list(carried or [])
+    # Node pose relative to the TCP while attached: tcp_T_node = inv(world_T_tcp(t_attach)) T0.
+    rel = [np.linalg.solve(robot_viz.tcp_pose(traj.sample(c.t_attach)[0]).homogeneous, c.T0)
+           for c in carried]
     vis = robot_viz.vis
     # Keyframe "frames" are plain numbers (time × fps): the last one sits at exactly
     # ``duration`` so the replay ends with the arm at rest where the plan ends.
@@ -86,9 +99,10 @@ def plan_animation(robot_viz: RobotViz, plan, *, fps: float = 30.0,
         T_tcp = robot_viz.tcp_pose().homogeneous
         if marker is not None:
             frame[marker].set_transform(T_tcp)
-        for node, T0 in (carried or {}).items():
-            T = T0 if (T_tcp_grasp is None or t < t_grasp) else T_tcp @ np.linalg.solve(T_tcp_grasp, T0)
-            frame[node].set_transform(T)
+        for c, tcp_T_node in zip(carried, rel):
+            frame[c.node].set_transform(c.T0 if t < c.t_attach else T_tcp @ tcp_T_node)
+            if c.t_hide is not None:
+                frame[c.node].set_property("visible", "boolean", bool(t < c.t_hide))
     return anim
 
 

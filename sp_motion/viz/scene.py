@@ -358,6 +358,34 @@ def draw_candidates(vis: meshcat.Visualizer, candidates: Iterable, scale: float 
     return reasons
 
 
+def grasp_pose(grasp) -> np.ndarray:
+    """4×4 frame of a perceived grasp: origin at the point, x along the object axis, z straight
+    down (the default top-down approach), y = z × x (the finger closing direction)."""
+    x = np.asarray(grasp.axis, float)
+    z = np.array([0.0, 0.0, -1.0])
+    x = x - (x @ z) * z
+    if np.linalg.norm(x) < 1e-9:  # a vertical axis: any horizontal x
+        x = np.array([1.0, 0.0, 0.0])
+    x /= np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([x, np.cross(z, x), z])
+    T[:3, 3] = grasp.point
+    return T
+
+
+def draw_grasps(vis: meshcat.Visualizer, grasps: Iterable, scale: float = 0.05) -> list[str]:
+    """Each perceived grasp (sp_motion.Grasp, base frame) as a triad + a sphere at its point;
+    node names give rank, score and shape class. Returns the node names."""
+    vis.delete()
+    names = []
+    for i, g in enumerate(grasps):
+        name = safe_name(f"#{i + 1} score {g.score:.2f} class {g.shape_class or '-'}")
+        draw_triad(vis[name]["frame"], grasp_pose(g), scale)
+        draw_marker(vis[name]["point"], g.point, 0.005, 0xFFFFFF)
+        names.append(name)
+    return names
+
+
 def draw_pick_lines(vis: meshcat.Visualizer, poses: dict) -> None:
     """Straight pre-grasp → grasp (approach, orange) and grasp → lift (green) lines + triads."""
     vis.delete()

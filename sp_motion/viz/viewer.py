@@ -13,11 +13,11 @@ import meshcat
 import numpy as np
 
 from ..errors import InputError
-from .animation import gripper_width, plan_animation, sample_times
+from .animation import Carry, grasp_time, gripper_width, plan_animation, sample_times
 from .html import finish_html
 from .offline import offline_visualizer
 from .robot import RobotViz
-from .scene import (Scene, draw_candidates, draw_marker, draw_pick_lines, draw_scene,
+from .scene import (Scene, draw_candidates, draw_grasps, draw_marker, draw_pick_lines, draw_scene,
                     draw_tcp_path)
 from .server import MeshcatServer
 
@@ -74,6 +74,10 @@ class PickViewer:
         self.scene = scene
         return draw_scene(self.vis["scene"], scene, stride=point_stride, point_cloud_on=point_cloud)
 
+    def show_grasps(self, grasps) -> list[str]:
+        """Draw perceived grasps (``sp_motion.Grasp`` list, best first) under ``grasps/``."""
+        return draw_grasps(self.vis["grasps"], list(grasps))
+
     def show_plan(self, plan, *, fps: float = 30.0, animate: bool = True, path_dt: float = 0.01,
                   play: bool = True, repetitions: int = 1) -> dict:
         """Draw ``plan``'s candidates, straight segments and TCP path, put the robot at its
@@ -88,6 +92,8 @@ class PickViewer:
             reasons = draw_candidates(node["candidates"], plan.candidates)
         if getattr(plan, "poses", None):
             draw_pick_lines(node["lines"], plan.poses)
+        for i, (_, p, _) in enumerate(getattr(plan, "picks", None) or []):
+            draw_pick_lines(node["lines"][f"pick{i + 1}"], p.poses)
         times = sample_times(duration, 1.0 / path_dt)
         qs = np.array([traj.sample(float(t))[0] for t in times])
         draw_tcp_path(node["tcp_path"], self.robot_viz.tcp_positions(qs), times,
@@ -95,27 +101,35 @@ class PickViewer:
         draw_marker(node["tcp"], self.robot_viz.tcp_positions(qs[:1])[0], 0.005, 0xFFDD00)
         self.robot_viz.display(qs[0], gripper_width=gripper_width(plan, 0.0))
         carried = self._carried(plan)
+        if self.scene is not None:  # a previous sequence may have left tubers hidden
+            for name in self.scene.tuber_nodes():
+                self.vis["scene/tubers"][name].set_property("visible", True)
         if animate:
             self.animation = plan_animation(self.robot_viz, plan, fps=fps, carried=carried,
                                             marker="plan/tcp")
             self.vis.set_animation(self.animation, play=play, repetitions=repetitions)
         return reasons
 
-    def _carried(self, plan) -> dict[str, np.ndarray]:
-        """The grasped tuber's node (scene.grasped, else the one nearest the grasp point)."""
+    def _carried(self, plan) -> list[Carry]:
+        """The grasped tuber (scene.grasped, else the one nearest the grasp point) carried
+        from the end of the grasp on; for a PlanSequence, each pick's tuber, hidden after it."""
         if self.scene is None:
-            return {}
-        name = self.scene.grasped
-        poses = getattr(plan, "poses", None) or {}
-        if name is None and "grasp" in poses:
-            name = self.scene.nearest_tuber(_translation(poses["grasp"]))
-        if name is None:
-            return {}
-        T0 = np.eye(4)
-        for t in self.scene.tubers:
-            if t.label == name:
-                T0 = t.pose()
-        return {f"scene/tubers/{name}": T0}
+            return []
+        picks = getattr(plan, "picks", None)
+        if picks is None:
+            picks = [(0.0, plan, self.scene.grasped)]
+        out = []
+        for offset, p, name in picks:
+            poses = getattr(p, "poses", None) or {}
+            if name is None and "grasp" in poses:
+                name = self.scene.nearest_tuber(_translation(poses["grasp"]))
+            t_attach = grasp_time(p)
+            if name is None or t_attach is None:
+                continue
+            T0 = next((t.pose() for t in self.scene.tubers if t.label == name), np.eye(4))
+            t_hide = offset + float(p.duration) if getattr(plan, "picks", None) is not None else None
+            out.append(Carry(f"scene/tubers/{name}", T0, offset + t_attach, t_hide))
+        return out
 
     def display(self, q, gripper_width: float | None = None) -> None:
         """Put the robot at joint positions ``q`` (rad)."""
