@@ -107,15 +107,19 @@ def _joint_constraints(limits: JointLimits, safety: float):
 
 
 def _dedupe(waypoints: np.ndarray, path_points: np.ndarray | None):
-    """Drop consecutive duplicates (toppra's spline needs strictly increasing s); keep both ends."""
-    step = np.max(np.abs(np.diff(waypoints, axis=0)), axis=1) if len(waypoints) > 1 else np.zeros(0)
-    keep = np.ones(len(waypoints), dtype=bool)
-    keep[1:] = step > DUPLICATE_TOL
-    if not keep[-1] and keep[1:].any():
-        # the end waypoint duplicates an interior one: keep the exact end instead
-        last_kept = np.flatnonzero(keep)[-1]
-        keep[last_kept] = False
-        keep[-1] = True
+    """Drop waypoints within DUPLICATE_TOL of the last kept one (toppra's spline needs strictly
+    increasing s); the first and the last waypoint are always kept exactly."""
+    step = np.max(np.abs(np.diff(waypoints, axis=0)), axis=1)
+    if np.all(step > DUPLICATE_TOL):  # the usual case: nothing to drop
+        return waypoints, path_points
+    keep = [0]
+    for i in range(1, len(waypoints)):
+        if np.max(np.abs(waypoints[i] - waypoints[keep[-1]])) > DUPLICATE_TOL:
+            keep.append(i)
+    if keep[-1] != len(waypoints) - 1:
+        if len(keep) > 1:
+            keep[-1] = len(waypoints) - 1  # the end duplicates the last kept point: use the end
+        # else: the whole path is within the tolerance of its start -> zero length
     wp = waypoints[keep]
     pp = None if path_points is None else path_points[keep]
     return wp, pp

@@ -104,8 +104,11 @@ def validate_samples(t, q, qd, qdd, limits: JointLimits, *, joint_names=None,
     q, qd, qdd = (np.asarray(a, dtype=float) for a in (q, qd, qdd))
     names = list(joint_names) if joint_names is not None else []
     nq = limits.nq
-    if t.ndim != 1 or t.size < 2:
-        raise ValidationError(f"need at least 2 samples, got t of shape {t.shape}")
+    if t.ndim != 1 or t.size < 1:
+        raise ValidationError(f"need at least 1 sample, got t of shape {t.shape}")
+    if t.size == 1:  # a zero-duration trajectory: checked as that state held for one step
+        t = np.array([t[0], t[0] + 1e-3])
+        q, qd, qdd = (np.repeat(np.atleast_2d(a), 2, axis=0) for a in (q, qd, qdd))
     for name, a in (("q", q), ("qd", qd), ("qdd", qdd)):
         if a.shape != (t.size, nq):
             raise ValidationError(f"{name} has shape {a.shape}, expected ({t.size}, {nq})")

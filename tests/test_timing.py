@@ -250,3 +250,12 @@ def test_passes_equal_toppra_compute_parameterization():
     solver = timing._lazy_toppra().seidel(cons, path, grid, solve_lp1d=True)
     sd = timing._topp_ra_passes(solver, len(grid) - 1)
     np.testing.assert_array_equal(sd, sd_ref)
+
+
+def test_creeping_tiny_steps_are_not_all_dropped():
+    """Many steps below the duplicate tolerance still add up to a real motion."""
+    wp = np.zeros((2001, NQ))
+    wp[:, 0] = np.linspace(0.0, 1e-6, 2001)  # 5e-10 rad per step
+    piece = time_path(wp, limits())
+    assert piece.duration > 0
+    np.testing.assert_array_equal(piece.sample(piece.duration)[0], wp[-1])

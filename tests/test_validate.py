@@ -107,3 +107,14 @@ def test_jerk_is_checked():
     assert rep.max_ratios["qddd"] > 1.0
     smooth = validate_trajectory(plan(), LIM)
     assert 0.5 < smooth.max_ratios["qddd"] <= 1.0
+
+
+def test_zero_duration_trajectory_is_valid_at_rest():
+    traj = Trajectory.from_pieces([("nothing", time_path(np.full((3, NQ), 0.2), LIM))])
+    assert traj.duration == 0.0
+    rep = validate_trajectory(traj, LIM)
+    assert rep.max_ratios["qd"] == 0.0
+    t, q, qd, qdd = traj.sample_uniform()
+    qd = qd + 0.1
+    with pytest.raises(ValidationError, match="rest|inconsistent"):
+        validate_samples(t, q, qd, qdd, LIM)
