@@ -26,6 +26,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("missing action: use `sp-motion scenes generate --n N --seed S --out DIR`")
     if args.n < 1:
         raise InputError(f"--n must be >= 1, got {args.n}")
+    if args.seed < 0:
+        raise InputError(f"--seed must be >= 0, got {args.seed}")
     if args.start < 0:
         raise InputError(f"--start must be >= 0, got {args.start}")
     if not (32 <= args.width <= 4096 and 32 <= args.height <= 4096):

@@ -31,6 +31,10 @@ class ClutterItem:
     meta: dict = field(default_factory=dict)
 
 
+def _soil_rgb(soil: str) -> np.ndarray:
+    return np.array([0.52, 0.27, 0.16]) if soil == "red" else np.array([0.66, 0.57, 0.45])
+
+
 def yaw_quat(yaw: float, roll: float = 0.0, pitch: float = 0.0) -> np.ndarray:
     """Quaternion (w, x, y, z) of R = Rz(yaw) Ry(pitch) Rx(roll)."""
     cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
@@ -132,11 +136,13 @@ def sample_clutter(rng: np.random.Generator, area: tuple[float, float, float, fl
         p = spot(rad)
         if p is None:
             continue
-        size = (rad, rad * rng.uniform(0.6, 1.0), rad * rng.uniform(0.2, 0.45))
-        base = np.array([0.50, 0.25, 0.16]) if soil == "red" else np.array([0.66, 0.56, 0.43])
-        rgb = np.clip(base * rng.uniform(0.7, 0.95) + rng.normal(0, 0.02, 3), 0, 1)
-        items.append(ClutterItem("clod", "ellipsoid", np.array([p[0], p[1], -size[2] * rng.uniform(0.2, 0.6)]),
-                                 yaw_quat(rng.uniform(0, 2 * np.pi)), (*rgb, 1.0), size=size))
+        v, f = stone_mesh(rng, rad)
+        v = v * np.array([1.0, 1.0, rng.uniform(0.4, 0.7)])  # clods are flat lumps
+        rgb = np.clip(_soil_rgb(soil) * rng.uniform(0.7, 0.95) + rng.normal(0, 0.02, 3), 0, 1)
+        sink = rng.uniform(0.2, 0.6) * v[:, 2].max()
+        items.append(ClutterItem("clod", "mesh", np.array([p[0], p[1], -sink]),
+                                 yaw_quat(rng.uniform(0, 2 * np.pi), rng.normal(0, 0.1), rng.normal(0, 0.1)),
+                                 (*rgb, 1.0), vertices=v, faces=f))
     n_leaf = rng.poisson(2.2 * density)
     for _ in range(n_leaf):
         length = rng.uniform(0.05, 0.11)
@@ -185,4 +191,30 @@ def sample_clutter(rng: np.random.Generator, area: tuple[float, float, float, fl
         rgb = tuple(np.clip(np.array([0.75, 0.66, 0.45]) * rng.uniform(0.8, 1.1), 0, 1))
         items.append(ClutterItem("straw", "capsule", np.array([p[0], p[1], r * 0.5]),
                                  yaw_quat(rng.uniform(0, 2 * np.pi), 0.0, np.pi / 2), (*rgb, 1.0), size=(r, half)))
+    return items
+
+
+def soil_rim(rng: np.random.Generator, centre_xy: np.ndarray, radius: np.ndarray, soil: str,
+             count: int) -> list[ClutterItem]:
+    """Soil crumbs heaped along the sides of a partly buried tuber (they hide its lower edge).
+
+    ``centre_xy`` (n, 2) and ``radius`` (n,) sample the tuber's centreline in the base frame.
+    """
+    items = []
+    n = len(centre_xy)
+    tang = np.gradient(centre_xy, axis=0)
+    tang /= np.linalg.norm(tang, axis=1, keepdims=True) + 1e-12
+    side = np.stack([-tang[:, 1], tang[:, 0]], 1)
+    base = _soil_rgb(soil)
+    for _ in range(count):
+        i = int(rng.integers(n // 6, n - n // 6))
+        sgn = 1 if rng.random() < 0.5 else -1
+        r = radius[i]
+        xy = centre_xy[i] + sgn * side[i] * r * rng.uniform(0.85, 1.05)
+        a = r * rng.uniform(0.25, 0.5)
+        size = (a, a * rng.uniform(0.6, 1.0), a * rng.uniform(0.3, 0.55))
+        rgb = np.clip(base * rng.uniform(0.7, 0.95) + rng.normal(0, 0.02, 3), 0, 1)
+        yaw = float(np.arctan2(tang[i, 1], tang[i, 0]) + rng.normal(0, 0.3))
+        items.append(ClutterItem("clod", "ellipsoid", np.array([xy[0], xy[1], -size[2] * 0.2]), yaw_quat(yaw),
+                                 (*rgb, 1.0), size=size, meta={"rim": True}))
     return items

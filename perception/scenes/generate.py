@@ -41,6 +41,7 @@ Scene level: ``soil`` (red | sandy), ``lighting`` (morning | noon | evening) wit
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -76,6 +77,7 @@ class SceneConfig:
     touch_prob: float = 0.25
     overlap_prob: float = 0.12
     clutter_density: tuple[float, float] = (0.4, 1.6)
+    rim_prob: float = 0.4  # chance of soil crumbs along a deeply sunk tuber
     class_probs: dict[str, float] | None = None  # None: tuber.CLASS_PROBS
     banana_prob: float | None = None  # share of strongly bent class A tubers; None: tuber.BANANA_PROB
     texture_size: int = 768
@@ -167,15 +169,16 @@ def _footprint(T: np.ndarray, K: dict, w: int, h: int, inset_px: float = 0.0) ->
 
 def _lighting(rng: np.random.Generator, name: str) -> Lighting:
     if name == "morning":
-        elev, colour, inten, amb = rng.uniform(16, 35), (1.0, 0.86, 0.72), rng.uniform(0.6, 0.8), (0.30, 0.31, 0.36)
+        elev, colour, inten, amb = rng.uniform(16, 35), (1.0, 0.86, 0.72), rng.uniform(0.6, 0.8), (0.30, 0.30, 0.32)
     elif name == "noon":
         elev, colour, inten, amb = rng.uniform(58, 85), (1.0, 0.98, 0.94), rng.uniform(0.7, 0.9), (0.32, 0.32, 0.33)
     else:
-        elev, colour, inten, amb = rng.uniform(10, 22), (1.0, 0.7, 0.48), rng.uniform(0.55, 0.75), (0.26, 0.23, 0.25)
+        elev, colour, inten, amb = rng.uniform(10, 22), (1.0, 0.7, 0.48), rng.uniform(0.55, 0.75), (0.28, 0.245, 0.22)
     az = rng.uniform(0, 2 * np.pi)
     e = np.radians(elev)
     d = -np.array([np.cos(e) * np.cos(az), np.cos(e) * np.sin(az), np.sin(e)])
-    amb = tuple(float(a * rng.uniform(0.85, 1.15)) for a in amb)
+    k = rng.uniform(0.85, 1.15)  # one factor: a per-channel jitter tints the whole bed
+    amb = tuple(float(a * k) for a in amb)
     return Lighting(name, d, tuple(float(c * inten) for c in colour), amb)
 
 
@@ -373,21 +376,32 @@ class Scene:
 
 
 def _rng(rng_or_seed) -> tuple[np.random.Generator, list]:
+    """Generator and the seed to record (an int or tuple of ints >= 0; [] for a Generator)."""
     if isinstance(rng_or_seed, np.random.Generator):
         return rng_or_seed, []
-    if isinstance(rng_or_seed, (int, np.integer)):
-        return np.random.default_rng(np.random.SeedSequence([int(rng_or_seed)])), [int(rng_or_seed)]
-    if isinstance(rng_or_seed, (tuple, list)):
-        return np.random.default_rng(np.random.SeedSequence([int(s) for s in rng_or_seed])), [int(s) for s in rng_or_seed]
-    raise InputError(f"seed must be an int, a tuple of ints or a numpy Generator, not {type(rng_or_seed).__name__}")
+    seq = [rng_or_seed] if isinstance(rng_or_seed, (int, np.integer)) else rng_or_seed
+    if (not isinstance(seq, (tuple, list)) or not seq
+            or not all(isinstance(x, (int, np.integer)) and not isinstance(x, bool) and x >= 0 for x in seq)):
+        raise InputError(f"seed must be an int >= 0, a tuple of such ints or a numpy Generator, got {rng_or_seed!r}")
+    seed = [int(x) for x in seq]
+    return np.random.default_rng(np.random.SeedSequence(seed)), seed
 
 
-def generate_scene(rng_or_seed=0, width: int = 640, height: int = 480, config: SceneConfig | None = None) -> Scene:
-    """Sample, render and annotate one scene. Same seed (and config) => identical arrays."""
-    cfg = config or SceneConfig(width=width, height=height)
-    if config is not None and (width, height) != (640, 480):
-        cfg = SceneConfig(**{**cfg.__dict__, "width": width, "height": height})
+def _config(config: SceneConfig | None, width: int | None, height: int | None) -> SceneConfig:
+    """``config`` (default SceneConfig()) with the image size overridden where given."""
+    cfg = config or SceneConfig()
+    if width is not None or height is not None:
+        cfg = SceneConfig(**{**cfg.__dict__, "width": width or cfg.width, "height": height or cfg.height})
     cfg.validate()
+    return cfg
+
+
+def generate_scene(rng_or_seed=0, width: int | None = None, height: int | None = None,
+                   config: SceneConfig | None = None) -> Scene:
+    """Sample, render and annotate one scene (size: width/height, else config's, else 640x480).
+
+    Same seed and config => identical arrays (on the same Mesa / MuJoCo build)."""
+    cfg = _config(config, width, height)
     rng, seed = _rng(rng_or_seed)
     W, H = cfg.width, cfg.height
     f = cfg.fx * H / 480.0
@@ -419,8 +433,12 @@ def generate_scene(rng_or_seed=0, width: int = 640, height: int = 480, config: S
 
     fp_all = _footprint(T_bc, K, W, H, inset_px=-0.05 * min(W, H))
     area = (fp_all[:, 0].min(), fp_all[:, 0].max(), fp_all[:, 1].min(), fp_all[:, 1].max())
-    items = clutter_mod.sample_clutter(rng, area, soil, bed.free, bed.top_height,
-                                       density=rng.uniform(*cfg.clutter_density))
+    density = rng.uniform(*cfg.clutter_density)
+    items = clutter_mod.sample_clutter(rng, area, soil, bed.free, bed.top_height, density=density)
+    for tb in bed.tubers:  # soil heaped against deeply sunk tubers
+        if density > 0 and tb.t[2] < 0.5 * tb.mesh.spec.radius_m and rng.random() < cfg.rim_prob:
+            c, rad = tb.centreline()
+            items += clutter_mod.soil_rim(rng, c[:, :2], rad, soil, int(rng.integers(3, 9)))
 
     objects: list[RenderObject] = []
     for tb in bed.tubers:
@@ -581,16 +599,17 @@ def _imwrite(path: Path, img: np.ndarray) -> None:
         raise SceneError(f"could not write {path}")
 
 
-def generate_dataset(out_dir: str | Path, n: int, seed: int = 0, width: int = 640, height: int = 480,
-                     labelme: bool = False, meshes: bool = False, progress: bool = True,
-                     config: SceneConfig | None = None, start: int = 0) -> list[str]:
-    """Generate ``n`` scenes into ``out_dir``; scene i uses seed [seed, i]. Returns the stems."""
+def generate_dataset(out_dir: str | Path, n: int, seed: int = 0, width: int | None = None,
+                     height: int | None = None, labelme: bool = False, meshes: bool = False,
+                     progress: bool = True, config: SceneConfig | None = None, start: int = 0) -> list[str]:
+    """Generate ``n`` scenes into ``out_dir`` (stems ``%05d`` of start..start+n-1); scene i uses
+    seed [seed, i], so a scene does not depend on n or on how a run is split. Returns the stems."""
     if not isinstance(n, (int, np.integer)) or n < 1:
         raise InputError(f"n must be a positive integer, got {n!r}")
-    cfg = config or SceneConfig(width=width, height=height)
-    if config is not None:
-        cfg = SceneConfig(**{**config.__dict__, "width": width, "height": height})
-    cfg.validate()
+    if not isinstance(start, (int, np.integer)) or start < 0:
+        raise InputError(f"start must be an integer >= 0, got {start!r}")
+    _rng(seed)  # validates the seed
+    cfg = _config(config, width, height)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     stems = []
@@ -607,8 +626,10 @@ def generate_dataset(out_dir: str | Path, n: int, seed: int = 0, width: int = 64
         for t in scene.gt["tubers"]:
             classes[t["shape_class"]] = classes.get(t["shape_class"], 0) + 1
         stems.append(stem)
+    settings = {k: (dataclasses.asdict(v) if dataclasses.is_dataclass(v) else v) for k, v in cfg.__dict__.items()}
     index = {"generator": GENERATOR, "seed": seed, "n": n, "start": start, "width": cfg.width, "height": cfg.height,
-             "labelme": labelme, "meshes": meshes, "stems": stems, "shape_classes": dict(sorted(classes.items()))}
+             "labelme": labelme, "meshes": meshes, "stems": stems, "shape_classes": dict(sorted(classes.items())),
+             "config": settings}
     (out / "index.json").write_text(json.dumps(index, indent=1) + "\n")
     return stems
 

@@ -18,11 +18,12 @@ _SOIL_BASE = {
 }
 # Sweet-potato skins: reddish purple, pink-brown, copper.
 _SKINS = (
-    (0.50, 0.20, 0.24),
-    (0.56, 0.29, 0.29),
-    (0.62, 0.36, 0.31),
-    (0.44, 0.18, 0.22),
-    (0.60, 0.33, 0.26),
+    (0.50, 0.21, 0.24),  # reddish purple
+    (0.54, 0.29, 0.27),  # pink-brown
+    (0.58, 0.34, 0.28),  # light copper
+    (0.42, 0.19, 0.22),  # dark purple
+    (0.52, 0.30, 0.24),  # brown-red
+    (0.47, 0.26, 0.25),  # dull rose-brown
 )
 
 
