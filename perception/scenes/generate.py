@@ -227,14 +227,40 @@ class _Bed:
         return h
 
 
-def _place(rng, bed: _Bed, mesh: TuberMesh, region, cfg: SceneConfig, tid: int) -> Tuber | None:
+class _Region:
+    """Where tuber centres go: a convex polygon on the soil (base x, y)."""
+
+    def __init__(self, corners: np.ndarray):
+        self.corners = np.asarray(corners, float)
+        self.lo, self.hi = self.corners.min(0), self.corners.max(0)
+
+    @classmethod
+    def rect(cls, x0: float, x1: float, y0: float, y1: float) -> "_Region":
+        return cls(np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]))
+
+    def contains(self, xy, margin: float = 0.0) -> bool:
+        c = self.corners
+        e = np.roll(c, -1, axis=0) - c
+        cross = e[:, 0] * (xy[1] - c[:, 1]) - e[:, 1] * (xy[0] - c[:, 0])
+        sign = np.sign(np.sum(e[:, 0] * np.roll(e[:, 1], -1) - e[:, 1] * np.roll(e[:, 0], -1)))
+        dist = sign * cross / np.linalg.norm(e, axis=1)  # > 0 inside
+        return bool(np.all(dist >= -margin))
+
+    def sample(self, rng: np.random.Generator) -> np.ndarray:
+        for _ in range(100):
+            xy = rng.uniform(self.lo, self.hi)
+            if self.contains(xy):
+                return xy
+        return self.corners.mean(0)
+
+
+def _place(rng, bed: _Bed, mesh: TuberMesh, region: _Region, cfg: SceneConfig, tid: int) -> Tuber | None:
     r = mesh.spec.radius_m
     fl = mesh.spec.flatten
     mode = "free"
     if bed.tubers:
         u = rng.random()
         mode = "touch" if u < cfg.touch_prob else "overlap" if u < cfg.touch_prob + cfg.overlap_prob else "free"
-    x0, x1, y0, y1 = region
     for attempt in range(60):
         if attempt == 30:
             mode = "free"  # no room to touch / overlap: lie alone
@@ -243,7 +269,7 @@ def _place(rng, bed: _Bed, mesh: TuberMesh, region, cfg: SceneConfig, tid: int) 
             yaw = rng.uniform(-np.pi, np.pi)
             pitch = float(np.clip(rng.normal(0, 0.03), -0.08, 0.08))
             hc = r * rng.uniform(0.05, 0.8)  # centreline above the soil: the full width stays visible
-            tb = Tuber(tid, mesh, _rot(yaw, pitch, roll), np.array([rng.uniform(x0, x1), rng.uniform(y0, y1), hc]), mode)
+            tb = Tuber(tid, mesh, _rot(yaw, pitch, roll), np.array([*region.sample(rng), hc]), mode)
             if bed.clearance(tb) > 0.004:
                 return tb
         elif mode == "touch":
@@ -265,7 +291,7 @@ def _place(rng, bed: _Bed, mesh: TuberMesh, region, cfg: SceneConfig, tid: int) 
                 lo, hi = (mid, hi) if gap < 0 else (lo, mid)
             xy = other.t[:2] + along + side * hi
             tb = Tuber(tid, mesh, R, np.array([*xy, hc]), mode)
-            if bed.clearance(tb, skip=(j,)) > 0.004 and x0 - 0.05 < xy[0] < x1 + 0.05 and y0 - 0.05 < xy[1] < y1 + 0.05:
+            if bed.clearance(tb, skip=(j,)) > 0.004 and region.contains(xy, margin=0.05):
                 return tb
         else:  # overlap: rest across another tuber, one tip on the soil
             j = int(rng.integers(len(bed.tubers)))
@@ -413,10 +439,9 @@ def generate_scene(rng_or_seed=0, width: int | None = None, height: int | None =
 
     # Tubers.
     if cfg.tuber_region is not None:
-        region = cfg.tuber_region
-    else:
-        fp = _footprint(T_bc, K, W, H, inset_px=0.08 * min(W, H))
-        region = (fp[:, 0].min(), fp[:, 0].max(), fp[:, 1].min(), fp[:, 1].max())
+        region = _Region.rect(*cfg.tuber_region)
+    else:  # the camera's view of the soil, inset a little (tubers may still cross the border)
+        region = _Region(_footprint(T_bc, K, W, H, inset_px=0.08 * min(W, H)))
     probs = cfg.class_probs
     names = list(probs) if probs else None
     bed = _Bed()
