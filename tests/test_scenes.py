@@ -122,7 +122,7 @@ def test_ground_truth_is_consistent_with_the_images(dataset):
             # point_camera projects back to the pixel; point_base = T_base_camera * point_camera.
             pc = np.array(t["point_camera"])
             uv = K @ pc
-            assert uv[:2] / uv[2] == pytest.approx([u, v], abs=1e-3)
+            assert uv[:2] / uv[2] == pytest.approx([u, v], abs=2e-3)  # JSON keeps 1 um / 1e-4 px
             assert np.allclose(T[:3, :3] @ pc + T[:3, 3], t["point_base"], atol=2e-6)
             # The noisy depth PNG agrees with the GT z around that pixel (within sensor noise).
             win = s.depth_m[vr - 2:vr + 3, ur - 2:ur + 3]

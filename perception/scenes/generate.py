@@ -536,7 +536,7 @@ def generate_scene(rng_or_seed=0, width: int | None = None, height: int | None =
             p_c = _deproject(u, v, z, K)
             ur, vr = min(max(int(round(u)), 0), W - 1), min(max(int(round(v)), 0), H - 1)
             outside = bool(inst[vr, ur] != k)
-            g.update(pixel=_r([u, v], 3), point_camera=_r(p_c), point_base=_r(T_bc[:3, :3] @ p_c + T_bc[:3, 3]),
+            g.update(pixel=_r([u, v], 4), point_camera=_r(p_c), point_base=_r(T_bc[:3, :3] @ p_c + T_bc[:3, 3]),
                      centroid_outside=outside, nearest_contour_pixel=None, point_nearest_camera=None,
                      point_nearest_base=None)
             if outside:
