@@ -252,11 +252,13 @@ class PickPlan:
             + f"  (total {self.duration:.2f} s)",
             "gripper: " + ", ".join(f"{e.action} to {e.width * 1e3:.0f} mm at {e.t:.2f} s" for e in self.gripper),
         ]
-        others = [c for c in self.candidates if c.status not in ("chosen",)]
+        others = [c for c in self.candidates if c.status != "chosen"]
+        shown = [c for c in others if c.status != "not evaluated"]
         if others:
-            lines.append("other candidates: " + "; ".join(f"{c.name}: {c.status}"
-                                                          + (f" ({c.reason})" if c.reason else "")
-                                                          for c in others))
+            skipped = len(others) - len(shown)
+            lines.append("other candidates: " + "; ".join(
+                [f"{c.name}: {c.status}" + (f" ({c.reason})" if c.reason else "") for c in shown]
+                + ([f"{skipped} offset candidates not evaluated"] if skipped else [])))
         lines.append(f"planning time {self.timing_ms.get('total', float('nan')):.1f} ms ("
                      + ", ".join(f"{k} {v:.1f}" for k, v in self.timing_ms.items() if k != "total") + ")")
         return "\n".join(lines)

@@ -138,10 +138,16 @@ class Robot:
     ``kinematics_urdf_path`` (same tree without geometry, for placo).
     """
 
+    KEYS = {"name", "description", "urdf", "collision_urdf", "srdf", "srdf_rename", "joints",
+            "flange_frame", "tcp", "q_home", "limits", "gripper", "collision_ignore"}
+
     def __init__(self, spec: dict[str, Any], yaml_path: Path):
         self.yaml_path = yaml_path
         self.spec = spec
         base_dir = yaml_path.parent
+        unknown = sorted(set(spec) - self.KEYS)
+        if unknown:
+            raise RobotModelError(f"{yaml_path}: unknown keys {unknown}; allowed: {sorted(self.KEYS)}")
         self.name: str = _req(spec, "name", str, yaml_path)
         self.description: str = str(spec.get("description", self.name))
         self.joint_names: list[str] = [str(j) for j in _req(spec, "joints", list, yaml_path)]

@@ -82,3 +82,11 @@ def test_unknown_robot_and_bad_yaml(tmp_path):
     bad3.write_text(src.replace("panda_joint7]", "panda_joint9]"))
     with pytest.raises(RobotModelError, match="panda_joint9"):
         load_robot(bad3)
+    bad4 = tmp_path / "bad4.yaml"
+    bad4.write_text(src + "\nq_hmoe: [0, 0]\n")
+    with pytest.raises(RobotModelError, match="unknown keys \\['q_hmoe'\\]"):
+        load_robot(bad4)
+    bad5 = tmp_path / "bad5.yaml"
+    bad5.write_text(src.replace("max_opening: 0.08", "max_opening: -0.08"))
+    with pytest.raises(RobotModelError, match="gripper.max_opening must be a positive"):
+        load_robot(bad5)
