@@ -86,6 +86,7 @@ def test_camera_yaml_loads_with_perception_camera(dataset):
 
     out, _ = dataset
     cam = Camera.from_yaml(out / "camera" / "00000.yaml")
+    assert load_scene(out, "00000").camera_model().K == pytest.approx(cam.K)
     assert cam.width == 640 and cam.height == 480
     assert cam.fx == pytest.approx(615.0, abs=1e-6) and cam.cx == pytest.approx(319.5)
     T = np.asarray(load_scene(out, "00000").camera["T_base_camera"])

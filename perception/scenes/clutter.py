@@ -116,33 +116,25 @@ def sample_clutter(rng: np.random.Generator, area: tuple[float, float, float, fl
                 return x, y
         return None
 
-    n_stone = rng.poisson(6 * density)
-    for _ in range(n_stone):
+    def lump(kind, rad, rgb, flat, sink, tilt):
+        p = spot(rad)
+        if p is None:
+            return
+        v, f = stone_mesh(rng, rad)
+        v = v * np.array([1.0, 1.0, flat])
+        depth = sink * v[:, 2].max()
+        items.append(ClutterItem(kind, "mesh", np.array([p[0], p[1], -depth]),
+                                 yaw_quat(rng.uniform(0, 2 * np.pi), rng.normal(0, tilt), rng.normal(0, tilt)),
+                                 (*np.clip(rgb, 0, 1), 1.0), vertices=v, faces=f))
+
+    tint = np.array([1.0, 0.93, 0.82]) if soil == "sandy" else np.array([1.0, 0.82, 0.68])
+    for _ in range(rng.poisson(6 * density)):  # stones: grey, tinted by the soil's dust
         rad = rng.uniform(0.005, 0.025) if rng.random() < 0.85 else rng.uniform(0.025, 0.04)
-        p = spot(rad)
-        if p is None:
-            continue
-        v, f = stone_mesh(rng, rad)
-        grey = rng.uniform(0.3, 0.6)
-        tint = np.array([1.0, 0.93, 0.82]) if soil == "sandy" else np.array([1.0, 0.82, 0.68])
-        rgb = np.clip(grey * tint + rng.normal(0, 0.04, 3), 0, 1)
-        sink = rng.uniform(0.1, 0.5) * v[:, 2].max()
-        items.append(ClutterItem("stone", "mesh", np.array([p[0], p[1], -sink]),
-                                 yaw_quat(rng.uniform(0, 2 * np.pi), rng.normal(0, 0.2), rng.normal(0, 0.2)),
-                                 (*rgb, 1.0), vertices=v, faces=f))
-    n_clod = rng.poisson(10 * density)
-    for _ in range(n_clod):
+        lump("stone", rad, rng.uniform(0.3, 0.6) * tint + rng.normal(0, 0.04, 3), 1.0, rng.uniform(0.1, 0.5), 0.2)
+    for _ in range(rng.poisson(10 * density)):  # clods: flat lumps of the soil itself
         rad = rng.uniform(0.006, 0.03)
-        p = spot(rad)
-        if p is None:
-            continue
-        v, f = stone_mesh(rng, rad)
-        v = v * np.array([1.0, 1.0, rng.uniform(0.4, 0.7)])  # clods are flat lumps
-        rgb = np.clip(_soil_rgb(soil) * rng.uniform(0.7, 0.95) + rng.normal(0, 0.02, 3), 0, 1)
-        sink = rng.uniform(0.2, 0.6) * v[:, 2].max()
-        items.append(ClutterItem("clod", "mesh", np.array([p[0], p[1], -sink]),
-                                 yaw_quat(rng.uniform(0, 2 * np.pi), rng.normal(0, 0.1), rng.normal(0, 0.1)),
-                                 (*rgb, 1.0), vertices=v, faces=f))
+        lump("clod", rad, _soil_rgb(soil) * rng.uniform(0.7, 0.95) + rng.normal(0, 0.02, 3),
+             rng.uniform(0.4, 0.7), rng.uniform(0.2, 0.6), 0.1)
     n_leaf = rng.poisson(2.2 * density)
     for _ in range(n_leaf):
         length = rng.uniform(0.05, 0.11)
@@ -168,29 +160,21 @@ def sample_clutter(rng: np.random.Generator, area: tuple[float, float, float, fl
         items.append(ClutterItem("leaf", "mesh", np.array([x, y, z + 0.001]), yaw_quat(yaw, *tilt),
                                  (*rgb, 1.0), vertices=v, faces=f, shell=True,
                                  meta={"on_tuber": bool(z > 0)}))
-    n_vine = rng.poisson(3 * density)
-    for _ in range(n_vine):
-        r = rng.uniform(0.0025, 0.005)
-        half = rng.uniform(0.02, 0.09)
-        p = spot(half * 0.6)
-        if p is None:
-            continue
-        dry = rng.random() < 0.5
-        rgb = (0.42, 0.32, 0.2) if dry else (0.3, 0.38, 0.18)
-        rgb = tuple(np.clip(np.array(rgb) * rng.uniform(0.8, 1.15), 0, 1))
-        items.append(ClutterItem("vine", "capsule", np.array([p[0], p[1], r * rng.uniform(0.2, 0.9)]),
-                                 yaw_quat(rng.uniform(0, 2 * np.pi), 0.0, np.pi / 2 + rng.normal(0, 0.05)),
-                                 (*rgb, 1.0), size=(r, half)))
-    n_straw = rng.poisson(4 * density)
-    for _ in range(n_straw):
-        r = rng.uniform(0.001, 0.002)
-        half = rng.uniform(0.015, 0.05)
+    def stick(kind, r, half, rgb, lift):  # vine pieces and straw: capsules lying on the soil
         p = spot(half * 0.5)
         if p is None:
-            continue
-        rgb = tuple(np.clip(np.array([0.75, 0.66, 0.45]) * rng.uniform(0.8, 1.1), 0, 1))
-        items.append(ClutterItem("straw", "capsule", np.array([p[0], p[1], r * 0.5]),
-                                 yaw_quat(rng.uniform(0, 2 * np.pi), 0.0, np.pi / 2), (*rgb, 1.0), size=(r, half)))
+            return
+        items.append(ClutterItem(kind, "capsule", np.array([p[0], p[1], r * lift]),
+                                 yaw_quat(rng.uniform(0, 2 * np.pi), 0.0, np.pi / 2 + rng.normal(0, 0.05)),
+                                 (*np.clip(rgb, 0, 1), 1.0), size=(r, half)))
+
+    for _ in range(rng.poisson(3 * density)):
+        dry = rng.random() < 0.5
+        rgb = np.array((0.42, 0.32, 0.2) if dry else (0.3, 0.38, 0.18)) * rng.uniform(0.8, 1.15)
+        stick("vine", rng.uniform(0.0025, 0.005), rng.uniform(0.02, 0.09), rgb, rng.uniform(0.2, 0.9))
+    for _ in range(rng.poisson(4 * density)):
+        stick("straw", rng.uniform(0.001, 0.002), rng.uniform(0.015, 0.05),
+              np.array([0.75, 0.66, 0.45]) * rng.uniform(0.8, 1.1), 0.5)
     return items
 
 

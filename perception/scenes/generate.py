@@ -94,6 +94,8 @@ class SceneConfig:
 
 @dataclass
 class Tuber:
+    """A placed tuber: mesh (local frame), pose in the base frame, instance id."""
+
     id: int
     mesh: TuberMesh
     R: np.ndarray  # base <- local rotation
@@ -115,9 +117,6 @@ class Tuber:
         c, rad = self.mesh.centre, self.mesh.ring_radius
         idx = np.linspace(0, len(c) - 1, n).round().astype(int)
         return c[idx] @ self.R.T + self.t, rad[idx]
-
-    def top_z(self) -> np.ndarray:
-        return self.vertices_base()[:, 2].max()
 
 
 def _rot(yaw: float, pitch: float = 0.0, roll: float = 0.0) -> np.ndarray:
@@ -194,14 +193,10 @@ class _Bed:
         self.tubers.append(tb)
         self._lines.append((c[:, :2], c[:, 2], r))
 
-    @staticmethod
-    def _lines_of(tb: Tuber):
-        c, r = tb.centreline()
-        return c[:, :2], r
-
     def clearance(self, tb: Tuber, skip: tuple[int, ...] = ()) -> float:
         """Smallest horizontal gap between ``tb`` and the placed tubers (negative = overlap)."""
-        xy, r = self._lines_of(tb)
+        c, r = tb.centreline()
+        xy = c[:, :2]
         best = np.inf
         for i, (xy2, _, r2) in enumerate(self._lines):
             if i in skip:

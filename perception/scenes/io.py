@@ -33,6 +33,12 @@ class SceneData:
     def tubers(self) -> list[dict]:
         return list(self.gt.get("tubers", []))
 
+    def camera_model(self):
+        """The camera as a :class:`perception.camera.Camera` (same YAML keys)."""
+        from perception.camera import Camera
+
+        return Camera.from_dict(self.camera)
+
 
 def _read(path: Path, flags: int) -> np.ndarray:
     if not path.is_file():

@@ -70,6 +70,14 @@ class TuberMesh:
         return self.spec.curvature
 
 
+# Uniform ranges (length m, L/W, curvature, profile bluntness) well inside each Table 4 region;
+# class A is drawn in sample_spec (its width and bend are coupled).
+_RANGES = {
+    "B": {"length": (0.10, 0.15), "ratio": (1.35, 1.65), "curvature": (1.0, 1.05), "bluntness": (0.4, 0.7)},
+    "C": {"length": (0.065, 0.105), "ratio": (0.92, 1.1), "curvature": (1.0, 1.02), "bluntness": (0.3, 0.5)},
+    # Slender but short: fails A on length, B and C on L/W.
+    "unclassified": {"length": (0.13, 0.165), "ratio": (2.1, 3.2), "curvature": (1.0, 1.08), "bluntness": (0.4, 0.7)},
+}
 BANANA_PROB = 0.12  # share of class A tubers bent like a banana (centroid may leave the mask)
 
 
@@ -81,7 +89,6 @@ def sample_spec(rng: np.random.Generator, target_class: str | None = None,
     if target_class is None:
         names = list(CLASS_PROBS)
         target_class = names[rng.choice(len(names), p=list(CLASS_PROBS.values()))]
-    # (length range m, L/W range, curvature range) well inside each Table 4 region.
     if target_class == "A":
         length = rng.uniform(0.20, 0.28)
         banana = BANANA_PROB if banana_prob is None else banana_prob
@@ -97,22 +104,9 @@ def sample_spec(rng: np.random.Generator, target_class: str | None = None,
         width = rng.uniform(0.045, min(w_max, length / 2.3))
         ratio = length / width
         bluntness = rng.uniform(0.4, 0.75)
-    elif target_class == "B":
-        length = rng.uniform(0.10, 0.15)
-        ratio = rng.uniform(1.35, 1.65)
-        curv = rng.uniform(1.0, 1.05)
-        bluntness = rng.uniform(0.4, 0.7)
-    elif target_class == "C":
-        length = rng.uniform(0.065, 0.105)
-        ratio = rng.uniform(0.92, 1.1)
-        curv = 1.0 + rng.uniform(0.0, 0.02)
-        bluntness = rng.uniform(0.3, 0.5)
-    elif target_class == "unclassified":
-        # Slender but short (fails A on length, B and C on ratio).
-        length = rng.uniform(0.13, 0.165)
-        ratio = rng.uniform(2.1, 3.2)
-        curv = rng.uniform(1.0, 1.08)
-        bluntness = rng.uniform(0.4, 0.7)
+    elif target_class in _RANGES:
+        lo_hi = _RANGES[target_class]
+        length, ratio, curv, bluntness = (rng.uniform(*lo_hi[k]) for k in ("length", "ratio", "curvature", "bluntness"))
     else:
         from sp_motion.errors import InputError
 
