@@ -1,11 +1,14 @@
 """Speed and quality of sp_motion.timing.time_path (toppra, seidel, ParametrizeConstAccel).
 
-Prints a table: case, waypoints N, gridpoints (requested -> used), wall ms median / p95 per
-call and the median process CPU ms (less sensitive to other jobs on a shared machine),
-max |qd|/limit and |qdd|/limit at 1 kHz, and duration relative to a reference:
-  * straight lines: the analytic time-optimal trapezoid (with the same safety factor);
-  * curved paths: the same path timed with 2000 gridpoints.
-Also the cost of 1 kHz validation. Limits: the FR3 datasheet limits from robots/fr3.yaml.
+Prints a table per call of time_path: case, waypoints N, gridpoints (requested / used),
+jerk limiting on/off, wall ms median / p95, median process-CPU ms (less sensitive to other
+jobs on a shared machine), the largest |qd|/limit, |qdd|/limit and finite-difference
+|jerk|/limit at 1 kHz, and the duration relative to a reference:
+  * straight lines: the analytic time-optimal trapezoid (same safety factor; + the smoothing
+    window when jerk limiting is on, which is exactly what it adds);
+  * curved paths: the same path timed with 2000 gridpoints (same jerk setting).
+Then the cost of 1 kHz validation and, if the robot models are there, of the timing and
+validation stages of a full FR3 pick plan. Limits: FR3 datasheet (robots/fr3.yaml).
 
     .venv/bin/python benchmarks/timing_speed.py [--repeats 40]
 """
@@ -23,6 +26,8 @@ from sp_motion.limits import JointLimits
 from sp_motion.timing import straight_line_duration, time_path
 from sp_motion.trajectory import Trajectory
 from sp_motion.validate import validate_trajectory
+
+SAFETY = 0.98
 
 
 def cpu_model() -> str:
@@ -52,36 +57,44 @@ def random_q(rng, lim, margin=0.15):
     return rng.uniform(lim.q_min + margin * span, lim.q_max - margin * span)
 
 
-def smooth_path(rng, lim, n):
+def smooth_path(rng, lim, n, q0=None):
     """A smooth joint curve through n waypoints (like IK along a Cartesian line, but curvier)."""
-    q0, q1 = random_q(rng, lim), random_q(rng, lim)
-    q1 = q0 + 0.3 * (q1 - q0)
+    q0 = random_q(rng, lim) if q0 is None else q0
+    q1 = q0 + 0.3 * (random_q(rng, lim) - q0)
     tau = np.linspace(0.0, 1.0, n)[:, None]
     bend = 0.05 * (lim.q_max - lim.q_min) * rng.uniform(-1, 1, lim.nq)
     return q0 + tau * (q1 - q0) + bend * np.sin(np.pi * tau)
 
 
 def ratios(piece, lim):
-    t = np.append(np.arange(0.0, piece.duration, 1e-3), piece.duration)
+    t = np.arange(0.0, piece.duration + 1e-3, 1e-3)
     _, qd, qdd = piece.sample(t)
-    return float(np.max(np.abs(qd) / lim.qd_max)), float(np.max(np.abs(qdd) / lim.qdd_max))
+    jerk = np.abs(np.diff(qdd, axis=0)) / 1e-3
+    return (float(np.max(np.abs(qd) / lim.qd_max)), float(np.max(np.abs(qdd) / lim.qdd_max)),
+            float(np.max(jerk / lim.qddd_max)))
 
 
-def bench(paths, lim, gridpoints, reference):
-    times, cpu, rv, ra, rel, used = [], [], [], [], [], []
+def bench(paths, lim, gridpoints, jerk, reference):
+    wall, cpu, peak, rel, used = [], [], [], [], []
     for wp in paths:
-        time_path(wp, lim, gridpoints=gridpoints)  # warm (constraint cache)
+        time_path(wp, lim, gridpoints=gridpoints, limit_jerk=jerk)  # warm (constraint cache)
         t0, c0 = time.perf_counter(), time.process_time()
-        piece = time_path(wp, lim, gridpoints=gridpoints)
+        piece = time_path(wp, lim, gridpoints=gridpoints, limit_jerk=jerk)
         cpu.append(time.process_time() - c0)
-        times.append(time.perf_counter() - t0)
-        a, b = ratios(piece, lim)
-        rv.append(a)
-        ra.append(b)
-        rel.append(piece.duration / reference(wp))
+        wall.append(time.perf_counter() - t0)
+        peak.append(ratios(piece, lim))
+        rel.append(piece.duration / reference(wp, piece))
         used.append(len(piece.gridpoints))
-    return (np.median(times) * 1e3, np.percentile(times, 95) * 1e3, max(rv), max(ra),
-            np.max(np.abs(np.array(rel) - 1.0)), int(np.median(used)), np.median(cpu) * 1e3)
+    peak = np.max(np.array(peak), axis=0)
+    return dict(med=np.median(wall) * 1e3, p95=np.percentile(wall, 95) * 1e3,
+                cpu=np.median(cpu) * 1e3, qd=peak[0], qdd=peak[1], qddd=peak[2],
+                rel=np.max(np.abs(np.array(rel) - 1.0)), used=int(np.median(used)))
+
+
+def row(case, n, grid, jerk, r, ref):
+    print(f"{case:<14}{n:>4}{str(grid or 'auto'):>6}{r['used']:>6}{'on' if jerk else 'off':>6}"
+          f"{r['med']:>8.2f}{r['p95']:>8.2f}{r['cpu']:>8.2f}{r['qd']:>8.3f}{r['qdd']:>8.3f}"
+          f"{r['qddd']:>9.2f}{r['rel']:>12.1e}  {ref}")
 
 
 def main() -> None:
@@ -92,48 +105,80 @@ def main() -> None:
     lim = fr3_limits()
     time_path(np.array([random_q(rng, lim), random_q(rng, lim)]), lim)  # import toppra once
 
-    print(f"machine: {cpu_model()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; "
-          f"python {platform.python_version()}; limits: FR3; safety 0.98")
-    head = (f"{'case':<16}{'N':>4}{'grid':>6}{'used':>6}{'ms med':>9}{'ms p95':>9}{'cpu med':>9}"
-            f"{'qd/lim':>8}{'qdd/lim':>9}  {'|T/Tref-1| max':>15}  reference")
+    print(f"machine: {cpu_model()}, {os.cpu_count()} cores, load average "
+          f"{os.getloadavg()[0]:.1f}; python {platform.python_version()}; FR3 limits; "
+          f"safety {SAFETY}")
+    head = (f"{'case':<14}{'N':>4}{'grid':>6}{'used':>6}{'jerk':>6}{'ms med':>8}{'ms p95':>8}"
+            f"{'cpu ms':>8}{'qd/lim':>8}{'qdd/lim':>8}{'qddd/lim':>9}{'|T/Tref-1|':>12}  reference")
     print(head)
     print("-" * len(head))
 
     lines = [np.array([random_q(rng, lim), random_q(rng, lim)]) for _ in range(args.repeats)]
-    analytic = lambda wp: straight_line_duration(wp[0], wp[1], lim, safety=0.98)  # noqa: E731
-    for grid in (None, 30, 100):
-        r = bench(lines, lim, grid, analytic)
-        print(f"{'straight line':<16}{2:>4}{str(grid or 'auto'):>6}{r[5]:>6}{r[0]:>9.2f}{r[1]:>9.2f}"
-              f"{r[6]:>9.2f}{r[2]:>8.3f}{r[3]:>9.3f}  {r[4]:>15.2e}  analytic trapezoid")
+
+    def analytic(wp, piece):
+        return straight_line_duration(wp[0], wp[1], lim, safety=SAFETY) + piece.smoothing
+
+    for jerk in (False, True):
+        for grid in (None, 100):
+            row("straight line", 2, grid, jerk, bench(lines, lim, grid, jerk, analytic),
+                "analytic trapezoid")
 
     for n in (5, 10, 20, 50):
         paths = [smooth_path(rng, lim, n) for _ in range(max(10, args.repeats // 2))]
-        ref_cache = {id(wp): time_path(wp, lim, gridpoints=2000).duration for wp in paths}
-        ref = lambda wp: ref_cache[id(wp)]  # noqa: E731
-        for grid in (None, 100, 300):
-            r = bench(paths, lim, grid, ref)
-            print(f"{'smooth curve':<16}{n:>4}{str(grid or 'auto'):>6}{r[5]:>6}{r[0]:>9.2f}"
-                  f"{r[1]:>9.2f}{r[6]:>9.2f}{r[2]:>8.3f}{r[3]:>9.3f}  {r[4]:>15.2e}  toppra, 2000 gridpoints")
+        for jerk in (False, True):
+            refs = {id(wp): time_path(wp, lim, gridpoints=2000, limit_jerk=jerk).duration
+                    for wp in paths}
+            for grid in (None, 100, 300):
+                r = bench(paths, lim, grid, jerk, lambda wp, _p: refs[id(wp)])
+                row("smooth curve", n, grid, jerk, r, "2000 gridpoints")
 
-    # validation of a 3-piece plan at 1 kHz
-    pieces = [(f"p{k}", time_path(smooth_path(rng, lim, 10), lim)) for k in range(3)]
-    # chain them: re-time each piece from the previous end
-    q = pieces[0][1].q_end
-    chained = [pieces[0]]
-    for name, p in pieces[1:]:
-        wp = p.waypoints - p.waypoints[0] + q
-        wp = np.clip(wp, lim.q_min, lim.q_max)
-        chained.append((name, time_path(wp, lim)))
-        q = chained[-1][1].q_end
-    traj = Trajectory.from_pieces(chained)
+    # validation of a 3-piece trajectory at 1 kHz
+    q = random_q(rng, lim)
+    pieces = []
+    for k in range(3):
+        wp = smooth_path(rng, lim, 10, q0=q)
+        pieces.append((f"p{k}", time_path(wp, lim)))
+        q = pieces[-1][1].q_end
+    traj = Trajectory.from_pieces(pieces)
     ts = []
     for _ in range(args.repeats):
         t0 = time.perf_counter()
         validate_trajectory(traj, lim)
         ts.append(time.perf_counter() - t0)
-    print(f"\nvalidate_trajectory at 1 kHz, {traj.duration:.2f} s plan "
+    print(f"\nvalidate_trajectory at 1 kHz, {traj.duration:.2f} s trajectory "
           f"({int(np.ceil(traj.duration * 1e3)) + 1} samples x {lim.nq} joints): "
           f"median {np.median(ts) * 1e3:.2f} ms, p95 {np.percentile(ts, 95) * 1e3:.2f} ms")
+    pick_plan_stages(args.repeats)
+
+
+def pick_plan_stages(repeats: int) -> None:
+    """Timing + validation share of K's full FR3 pick plan (needs sp_motion.plan)."""
+    try:
+        from sp_motion import Grasp, load_robot
+        from sp_motion.plan import plan_pick
+    except Exception as exc:  # planner not available in this checkout
+        print(f"(pick plan stages skipped: {exc})")
+        return
+    robot = load_robot("fr3")
+    rng = np.random.default_rng(1)
+    stages: dict[str, list[float]] = {}
+    n_ok = 0
+    for _ in range(repeats * 3):
+        point = [rng.uniform(0.4, 0.6), rng.uniform(-0.15, 0.15), 0.03]
+        axis = [np.cos(a := rng.uniform(0, np.pi)), np.sin(a), 0.0]
+        try:
+            plan = plan_pick(robot, Grasp(point=point, axis=axis))
+        except Exception:
+            continue
+        n_ok += 1
+        for k, v in plan.timing_ms.items():
+            stages.setdefault(k, []).append(v)
+    if not n_ok:
+        print("(no feasible pick plans)")
+        return
+    med = {k: np.median(v) for k, v in stages.items()}
+    print(f"FR3 pick plans ({n_ok} random top-down grasps), median stage ms: "
+          + ", ".join(f"{k} {v:.2f}" for k, v in med.items()))
 
 
 if __name__ == "__main__":

@@ -37,7 +37,7 @@ DEFAULT_GRIDPOINTS = 60
 MIN_POINTS_PER_INTERVAL = 2
 #: Rounds of splitting the grid intervals that fail the dense check.
 MAX_REFINEMENTS = 2
-#: Rounds of widening the smoothing window / slowing down for the jerk limit.
+#: Rounds of slowing down / widening the smoothing window after the refinements.
 MAX_SMOOTHING_ROUNDS = 6
 #: Samples per grid interval in the dense post-check.
 CHECK_SAMPLES = 4
@@ -239,81 +239,96 @@ def time_path(waypoints, limits: JointLimits, *, path_points=None, path_speed_ma
     # Target for the dense check against the *true* limits: halfway between the scaled limits
     # and the limits, so the 1 kHz samples between check points keep a margin.
     target = 1.0 - 0.5 * (1.0 - float(safety))
+    check = _Checker(limits, arc, path_speed_max, target)
     for attempt in range(MAX_REFINEMENTS + 1):
-        piece = _solve(constraints, path, wp, s, grid)
-        ratios, q_bad = _dense_ratios(piece, limits, arc, path_speed_max)
-        if q_bad is not None:
-            raise TimingError(f"the interpolated path leaves the position limits between waypoints "
-                              f"(joint {q_bad[0]} reaches {q_bad[1]:.6f} rad)")
-        over = np.max(ratios, axis=1) > target  # per grid interval
-        if not over.any():
+        base = _solve(constraints, path, wp, s, grid)
+        piece = base.with_time_law(smoothing=_jerk_window(base, limits, target)) if limit_jerk else base
+        peaks, s_over = check(piece)
+        if s_over is None:
+            return piece
+        if attempt < MAX_REFINEMENTS and s_over.size:
+            # split the grid intervals where vel/acc/TCP limits are exceeded (toppra only
+            # enforces them at the gridpoints)
+            k = np.unique(np.clip(np.searchsorted(grid, s_over) - 1, 0, grid.size - 2))
+            a, b = grid[k], grid[k + 1]
+            grid = np.union1d(grid, (a[:, None] + (b - a)[:, None] * (np.arange(1, 4) / 4.0)).ravel())
+        else:
             break
-        if attempt < MAX_REFINEMENTS:
-            # split the offending intervals (toppra only enforces the limits at gridpoints)
-            a, b = grid[:-1][over], grid[1:][over]
-            extra = (a[:, None] + (b - a)[:, None] * (np.arange(1, 4) / 4.0)[None, :]).ravel()
-            grid = np.union1d(grid, extra)
-    else:
-        # Still over after refinement: slow the whole piece down uniformly.  Scaling every
-        # gridpoint speed by lam scales qd (and the TCP speed) by lam and qdd by lam^2 exactly.
-        piece = piece.with_time_law(sd=piece.sd * _slowdown(ratios.max(axis=0), target))
-    if not limit_jerk:
-        return piece
-    return _smooth(piece, limits, arc, path_speed_max, target)
+    # Still over: slow the unsmoothed law down uniformly (scaling the gridpoint speeds by lam
+    # scales qd and the TCP speed by lam, qdd by lam^2, jerk by lam^3) and widen the smoothing
+    # window when the jerk is over (its dominant term scales with 1/w).
+    w = piece.smoothing
+    for _ in range(MAX_SMOOTHING_ROUNDS):
+        if max(peaks[0], peaks[1], peaks[2]) > target:
+            base = base.with_time_law(sd=base.sd * _slowdown(peaks[:3], target) * 0.999)
+        if peaks[3] > target:
+            w *= peaks[3] / target * 1.02
+        piece = base.with_time_law(smoothing=w)
+        peaks, s_over = check(piece)
+        if s_over is None:
+            return piece
+    raise TimingError(f"could not time the path within the limits (peak ratios vel {peaks[0]:.3f}, "
+                      f"acc {peaks[1]:.3f}, TCP {peaks[2]:.3f}, jerk {peaks[3]:.3f})")
 
 
 def _slowdown(r, target: float) -> float:
-    """Uniform path-speed factor bringing ratios r = (vel, acc, tcp[, jerk]) under target."""
-    lam = min(1.0, target / max(r[0], r[2], 1e-300), np.sqrt(target / max(r[1], 1e-300)))
-    if len(r) > 3 and r[3] > target:
-        lam = min(lam, np.cbrt(target / r[3]))
-    return lam
+    """Uniform path-speed factor bringing ratios r = (vel, acc, tcp) under target."""
+    return min(1.0, target / max(r[0], r[2], 1e-300), np.sqrt(target / max(r[1], 1e-300)))
 
 
-def _smooth(base: TimedPath, limits: JointLimits, arc, path_speed_max, target: float) -> TimedPath:
-    """Moving-average the time law so |jerk| <= qddd_max; keep vel/acc/TCP limits (checked).
+def _jerk_window(base: TimedPath, limits: JointLimits, target: float) -> float:
+    """Moving-average window (s) that keeps the jerk of ``base``'s law within qddd_max.
 
-    A window w bounds the path jerk by (max sdd - min sdd)/w; since |dq/ds|·|sdd| <= qdd_max
-    this gives joint jerk <= 2·qdd_max/w (plus smaller curvature terms, checked densely).
+    Averaging over w makes the path jerk (sdd(t) - sdd(t - w))/w; its joint-space term
+    |dq/ds|·|sdd(t) - sdd(t - w)|/w dominates.  Start from qdd_max/qddd_max (what a trapezoid,
+    whose sdd steps by one acceleration, needs), evaluate that term on the unsmoothed law and
+    widen w in proportion (bang-bang switches step by two accelerations).
     """
-    # start from the window a trapezoid needs (sdd steps by one acceleration); a bang-bang
-    # switch (two accelerations) then widens it
     w = float(np.max(limits.qdd_max / limits.qddd_max))
-    # predict the dominant jerk term |dq/ds|·|sdd(t) - sdd(t - w)|/w on the unsmoothed law, so
-    # that the (dearer) full check usually passes on the first round
-    bp = np.union1d(base.t_grid, base.t_grid + w)[:-1]
+    bp = np.union1d(base.t_grid, base.t_grid + w)[:-1]  # sdd is constant between these
     s1, _, u1, _ = base._base(bp)
     u0 = base._base(bp - w)[2]
     dom = np.max(np.abs(base._dq(s1) * ((u1 - u0) / w)[:, None]) / limits.qddd_max)
-    if dom > target:
-        w *= dom / target * 1.01
-    for _ in range(MAX_SMOOTHING_ROUNDS):
-        piece = base.with_time_law(smoothing=w)
-        r = _peak_ratios(piece, limits, arc, path_speed_max)
-        if r.max() <= target:
-            return piece
-        if r[3] > target:  # jerk: dominated by the 1/w term
-            w *= r[3] / target * 1.02
-        if max(r[0], r[1], r[2]) > target:
-            base = base.with_time_law(sd=base.sd * _slowdown(r[:3], target) * 0.999)
-    raise TimingError(f"could not bring the jerk within limits (peak {r[3]:.2f} x limit with a "
-                      f"{w * 1e3:.1f} ms smoothing window)")
+    return w * dom / target * 1.01 if dom > target else w
 
 
-def _peak_ratios(piece: TimedPath, limits: JointLimits, arc, path_speed_max) -> np.ndarray:
-    """Peak (|qd|/qd_max, |qdd|/qdd_max, TCP speed/cap, |qddd|/qddd_max) over dense samples."""
-    bp = piece.breakpoints  # twice as many as gridpoints: fewer samples between them
-    frac = np.arange(CHECK_SAMPLES // 2 + 1) / (CHECK_SAMPLES // 2 + 1)
-    t = np.append((bp[:-1, None] + np.diff(bp)[:, None] * frac[None, :]).ravel(), bp[-1] * (1 - 1e-12))
-    _, qd, qdd, qddd = piece._kinematics(t, jerk=True)
-    r = np.zeros(4)
-    r[0] = np.max(np.abs(qd) / limits.qd_max)
-    r[1] = np.max(np.abs(qdd) / limits.qdd_max)
-    if arc is not None:
-        s, sd, _ = piece.path_position(t)
-        r[2] = np.max(np.abs(arc(s, 1)) * sd) / float(path_speed_max)
-    r[3] = np.max(np.abs(qddd) / limits.qddd_max)
-    return r
+class _Checker:
+    """Dense check of a piece against the true limits (CHECK_SAMPLES between breakpoints).
+
+    Returns (peaks, s_over): peak ratios (vel, acc, TCP speed, jerk) and either None (all
+    within ``target``) or the path coordinates of the samples over in vel/acc/TCP (empty if
+    only the jerk is over).  Raises TimingError if the path leaves the position limits.
+    """
+
+    def __init__(self, limits: JointLimits, arc, path_speed_max, target: float):
+        self.limits, self.arc, self.target = limits, arc, target
+        self.cap = None if path_speed_max is None else float(path_speed_max)
+
+    def __call__(self, piece: TimedPath):
+        lim = self.limits
+        bp = piece.breakpoints
+        n = CHECK_SAMPLES if piece.smoothing == 0.0 else max(1, CHECK_SAMPLES // 2)
+        frac = np.arange(n + 1) / (n + 1)
+        t = np.append((bp[:-1, None] + np.diff(bp)[:, None] * frac).ravel(), bp[-1] * (1 - 1e-12))
+        jerk = piece.smoothing > 0.0
+        law = piece._law(t)
+        s, sd = law[0], law[1]
+        out = piece._kinematics(t, jerk, law)
+        q, qd, qdd = out[:3]
+        bad = ~lim.within(q, tol=1e-9)
+        if bad.any():
+            i, j = np.argwhere(bad)[0]
+            raise TimingError(f"the interpolated path leaves the position limits between "
+                              f"waypoints (joint {j} reaches {q[i, j]:.6f} rad)")
+        rv = np.max(np.abs(qd) / lim.qd_max, axis=1)
+        ra = np.max(np.abs(qdd) / lim.qdd_max, axis=1)
+        rc = np.abs(self.arc(s, 1)) * sd / self.cap if self.arc is not None else np.zeros(1)
+        peaks = np.array([rv.max(), ra.max(), rc.max(),
+                          np.max(np.abs(out[3]) / lim.qddd_max) if jerk else 0.0])
+        if peaks.max() <= self.target:
+            return peaks, None
+        r = np.maximum(rv, ra) if self.arc is None else np.maximum(np.maximum(rv, ra), rc)
+        return peaks, s[r > self.target]
 
 
 def _solve(constraints, path, wp, s, grid) -> TimedPath:
@@ -378,36 +393,6 @@ def _topp_ra_passes(solver, n: int) -> np.ndarray | None:
     finally:
         solver.close_solver()
     return np.sqrt(np.maximum(x, 0.0))
-
-
-def _dense_ratios(piece: TimedPath, limits: JointLimits, arc, path_speed_max):
-    """Per grid interval, the largest |qd|/qd_max, |qdd|/qdd_max, TCP speed/cap: (K-1, 3).
-
-    Also returns (joint, value) of the first position-limit violation, or None.
-    """
-    tg = piece.t_grid
-    frac = np.arange(CHECK_SAMPLES + 1) / (CHECK_SAMPLES + 1)
-    t = (tg[:-1, None] + np.diff(tg)[:, None] * frac[None, :]).ravel()
-    t = np.append(t, tg[-1] * (1 - 1e-12))
-    q, qd, qdd = piece.sample(t)
-    n_int = tg.size - 1
-    out = np.zeros((n_int, 3))
-    rv = np.max(np.abs(qd) / limits.qd_max, axis=1)
-    ra = np.max(np.abs(qdd) / limits.qdd_max, axis=1)
-    shape = (n_int, CHECK_SAMPLES + 1)
-    out[:, 0] = rv[:-1].reshape(shape).max(axis=1)
-    out[:, 1] = ra[:-1].reshape(shape).max(axis=1)
-    out[-1, :2] = np.maximum(out[-1, :2], [rv[-1], ra[-1]])
-    if arc is not None:
-        s, sd, _ = piece.path_position(t)
-        rc = np.abs(arc(s, 1)) * sd / float(path_speed_max)
-        out[:, 2] = rc[:-1].reshape(shape).max(axis=1)
-    bad = ~limits.within(q, tol=1e-9)
-    q_bad = None
-    if bad.any():
-        i, j = np.argwhere(bad)[0]
-        q_bad = (int(j), float(q[i, j]))
-    return out, q_bad
 
 
 def trapezoid_duration(distance: float, v_max: float, a_max: float) -> float:

@@ -213,12 +213,13 @@ class TimedPath:
         ts, _ = _as_times(t)
         return self._kinematics(ts, jerk=True)[3]
 
-    def _kinematics(self, ts: np.ndarray, jerk: bool):
+    def _kinematics(self, ts: np.ndarray, jerk: bool, law=None):
+        """(q, qd, qdd[, qddd]) at 1-D times ``ts``; ``law`` = precomputed ``_law(ts)``."""
         if self._q is None:
             q = np.broadcast_to(self.waypoints[0], (ts.size, self.nq)).copy()
             z = np.zeros_like(q)
             return (q, z, z.copy(), z.copy()) if jerk else (q, z, z.copy())
-        s, sd, u, j = self._law(ts)
+        s, sd, u, j = self._law(ts) if law is None else law
         dq = self._dq(s)
         ddq = self._ddq(s)
         q = self._q(s)
