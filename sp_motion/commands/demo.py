@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError, PlanningError, SpMotionError
+from ..errors import InputError, PlanningError
 
 DEMO_SCENE = Path(__file__).resolve().parents[2] / "perception" / "assets" / "demo_scene"
 
@@ -41,6 +41,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--execute", action="store_true",
                    help="stream the plan to a Franka arm (FR3 only; plans from the measured configuration)")
     p.add_argument("--robot-ip", default=None, help="robot (or franky-sim) address for --execute")
+    p.add_argument("--no-require-grasp", action="store_true",
+                   help="with --execute: go on when the gripper closes on nothing (an empty simulator)")
 
 
 class _Stages:
@@ -95,18 +97,16 @@ def plan_first_feasible(robot, detections, q_start=None, config=None, stages: "_
     return None, None, attempts
 
 
-def _measured_q(args, robot):
-    """The arm's current joint positions (for --execute); FR3 + a driver only."""
+def _measured_q(args, robot) -> np.ndarray:
+    """The arm's measured joint positions (for --execute, FR3 over libfranka only)."""
     if args.robot_ip is None:
         raise InputError("--execute needs --robot-ip (the arm's or franky-sim's address)")
     if robot.name != "fr3":
         raise InputError(f"--execute supports the FR3 only (libfranka), not {robot.name!r}")
-    try:
-        from .. import drivers
-    except ImportError as exc:
-        raise InputError(f"--execute: the Franka driver is not available ({exc})") from exc
-    read = getattr(drivers, "read_joint_positions", None)
-    return None if read is None else np.asarray(read(args.robot_ip), float)
+    from ..drivers import FrankaDriver
+
+    with FrankaDriver(args.robot_ip, gripper=False) as arm:
+        return np.asarray(arm.state().q, dtype=float)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -125,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
                          + (" (the bundled demo scene is missing from this checkout)" if not args.scene else ""))
     config = PlanConfig.from_yaml(args.config) if args.config else PlanConfig()
     robot = stages.run("robot", load_robot, args.robot)
-    q_start = _measured_q(args, robot) if args.execute else None
+    q_start = _measured_q(args, robot) if args.execute else None  # plan from where the arm is
 
     scene = stages.run("scene", Scene.from_folder, folder, args.stem)
     data = scene.data
@@ -193,10 +193,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _execute(args, plan) -> None:
-    from .. import drivers
+    from ..drivers import execute_plan
 
-    execute_plan = getattr(drivers, "execute_plan", None)
-    if execute_plan is None:
-        raise SpMotionError("--execute: sp_motion.drivers.execute_plan is not available yet")
-    report = execute_plan(plan, args.robot_ip)
-    print(f"executed on {args.robot_ip}: {report}")
+    report = execute_plan(plan, args.robot_ip, log_path=Path(args.out) / "execution_log.csv",
+                          require_grasp=not args.no_require_grasp)
+    print(f"executed on {args.robot_ip}:\n{report.summary()}")
