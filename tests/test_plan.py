@@ -263,3 +263,21 @@ def test_fingers_may_enter_the_soil_but_not_the_hand():
     assert plan.poses["grasp"].translation[2] == pytest.approx(-0.02)
     with pytest.raises(NoFeasibleCandidateError, match="hand.*ground"):
         plan_pick(robot, Grasp([0.5, 0.0, -0.04], [1, 0, 0]))
+
+
+def test_transfer_goes_via_home_when_the_straight_line_collides():
+    """From this start (found by a random search) the straight joint-space transfer to the
+    pre-grasp hits the robot itself or the ground; the planner goes start -> home -> pre-grasp,
+    two rest-to-rest legs, every sample collision-checked at the transfer step."""
+    robot = load_robot("fr3")
+    q0 = np.array([0.74, 1.07, -0.94, -2.83, -0.83, 1.18, -1.7])
+    planner = PickPlanner(robot)
+    plan = planner.plan(Grasp([0.5, 0.0, 0.03], [1, 0, 0]), q_start=q0)
+    legs = [s for s in plan.segments if s.name == "transfer"]
+    assert len(legs) == 2
+    q_mid = plan.trajectory.sample(legs[0].t_end)[0]
+    np.testing.assert_allclose(q_mid, robot.q_home, atol=1e-9)
+    from sp_motion.collision import interpolate_joint_path
+    q_pre = plan.trajectory.sample(legs[1].t_end)[0]
+    assert planner.collision.first_collision(interpolate_joint_path(q0, q_pre, 0.05)) is not None
+    _check_limits_1khz(plan)
