@@ -313,3 +313,23 @@ def test_encoder_keys_match_torchvision_resnet34_and_backbone_loads(tmp_path):
     with pytest.raises(CheckpointError, match="width 1.0"):
         load_backbone(models.create("basnet", width=0.5, blocks=(1, 1, 1, 1, 1, 1)),
                       tmp_path / "r34.pth")
+
+
+def test_fuse_for_inference_keeps_outputs_and_cannot_be_saved(tmp_path):
+    model = small("specnet_lite").eval()
+    with torch.no_grad():  # non-trivial BN statistics so folding is really exercised
+        for m in model.modules():
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.running_mean.uniform_(-0.5, 0.5)
+                m.running_var.uniform_(0.5, 2.0)
+                m.weight.uniform_(0.5, 1.5)
+    fused = models.fuse_for_inference(model)
+    n_bn = sum(isinstance(m, torch.nn.BatchNorm2d) for m in fused.modules())
+    assert n_bn == 4  # only the BNs after the dynamic convs (3 bridge + RRM bridge) stay
+    x = torch.randn(1, 3, 50, 61)
+    with torch.no_grad():
+        for a, b in zip(model(x), fused(x)):
+            assert torch.allclose(a, b, atol=1e-4)
+    assert any(isinstance(m, torch.nn.BatchNorm2d) for m in model.stem)  # original untouched
+    with pytest.raises(CheckpointError, match="fuse_for_inference"):
+        save_checkpoint(fused, tmp_path / "f.pt")

@@ -55,6 +55,9 @@ def create(name: str, width: float | None = None, **kwargs) -> nn.Module:
 
 # Importing the model modules registers them.
 from . import basnet, specnet, unet_eca  # noqa: E402,F401
+from .blocks import count_parameters, fuse_for_inference  # noqa: E402,F401
+from .checkpoint import load_checkpoint, save_checkpoint  # noqa: E402,F401
 from .dynamic_conv import set_temperature  # noqa: E402,F401
 
-__all__ = ["create", "list_models", "register_model", "set_temperature"]
+__all__ = ["create", "list_models", "register_model", "set_temperature", "fuse_for_inference",
+           "count_parameters", "load_checkpoint", "save_checkpoint"]

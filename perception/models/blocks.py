@@ -7,9 +7,12 @@ local ResNet-34 state_dict can be loaded into the encoder (see ``checkpoint.load
 
 from __future__ import annotations
 
+import copy
+
 import torch
 import torch.nn.functional as F
 from torch import nn
+from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 
 def scale_channels(channels: int, width: float, minimum: int = 8, divisor: int = 8) -> int:
@@ -87,3 +90,26 @@ def upsample_to(x: torch.Tensor, ref: torch.Tensor | tuple[int, int]) -> torch.T
 def count_parameters(model: nn.Module, trainable_only: bool = False) -> int:
     """Number of parameters (all, or only those with ``requires_grad``)."""
     return sum(p.numel() for p in model.parameters() if p.requires_grad or not trainable_only)
+
+
+def fuse_for_inference(model: nn.Module) -> nn.Module:
+    """Eval-mode copy of ``model`` with every Conv2d→BatchNorm2d pair folded into the conv.
+
+    Same outputs (up to float rounding) at lower CPU cost; for inference only: the copy's
+    state_dict differs, so it cannot be saved as a checkpoint (``model.fused`` is True).
+    Folds the pairs inside ``ConvBNReLU`` / any ``nn.Sequential`` and BasicBlock's bn1/bn2.
+    """
+    fused = copy.deepcopy(model).eval()
+    for module in fused.modules():
+        if isinstance(module, nn.Sequential):
+            for i in range(len(module) - 1):
+                conv, bn = module[i], module[i + 1]
+                if type(conv) is nn.Conv2d and isinstance(bn, nn.BatchNorm2d):
+                    module[i] = fuse_conv_bn_eval(conv, bn)
+                    module[i + 1] = nn.Identity()
+        if isinstance(module, BasicBlock):
+            module.conv1 = fuse_conv_bn_eval(module.conv1, module.bn1)
+            module.conv2 = fuse_conv_bn_eval(module.conv2, module.bn2)
+            module.bn1, module.bn2 = nn.Identity(), nn.Identity()
+    fused.fused = True
+    return fused

@@ -38,6 +38,9 @@ def save_checkpoint(model: nn.Module, path: str | os.PathLike, meta: dict[str, A
     if not hasattr(model, "config"):
         raise CheckpointError(f"cannot save {type(model).__name__} to '{path}': no config() "
                               "(only models from perception.models.create can be saved)")
+    if getattr(model, "fused", False):
+        raise CheckpointError(f"cannot save a fuse_for_inference() copy to '{path}': "
+                              "save the original model")
     cfg = model.config()
     state = {}
     for key, value in model.state_dict().items():

@@ -68,7 +68,7 @@ class DynamicConv2d(nn.Module):
         y = F.conv2d(x.reshape(1, b * c, h, w), weight.to(x.dtype),
                      None if bias is None else bias.to(x.dtype),
                      stride=self.stride, padding=self.padding, dilation=self.dilation, groups=b)
-        return y.view(b, self.out_ch, y.shape[-2], y.shape[-1])
+        return y.reshape(b, self.out_ch, y.shape[-2], y.shape[-1])
 
     def extra_repr(self) -> str:
         return (f"{self.in_ch}, {self.out_ch}, kernel_size={self.kernel_size}, stride={self.stride}, "
