@@ -656,16 +656,20 @@ def generate_dataset(out_dir: str | Path, n: int, seed: int = 0, width: int | No
 
 # The bundled demo scene (perception/assets/demo_scene): a few tubers, one bent, where the
 # arms can reach them (x 0.4-0.6 m, |y| <= 0.15 m in front of the base), mast camera.
-DEMO_CONFIG = SceneConfig(n_tubers=(4, 4), wrist_prob=0.0, tuber_region=(0.43, 0.57, -0.11, 0.11),
+DEMO_CONFIG = SceneConfig(n_tubers=(4, 4), wrist_prob=0.0, tuber_region=(0.42, 0.58, -0.13, 0.13),
                           touch_prob=0.3, overlap_prob=0.0, clutter_density=(0.8, 0.8),
-                          class_probs={"A": 0.6, "B": 0.2, "C": 0.2})
+                          class_probs={"A": 0.5, "B": 0.25, "C": 0.25}, banana_prob=0.0)
 DEMO_SEED = (2024, 0)
 
 
 def demo_ok(scene: Scene) -> bool:
-    """Demo scene requirements: 3-5 visible, reachable tubers incl. a bent one, no border cuts."""
+    """Demo scene requirements: 4 visible, reachable tubers incl. a bent one and a touching
+    pair, at least two shape classes, no border cuts."""
     ts = scene.gt["tubers"]
-    if not 3 <= len(ts) <= 5 or not any(t["curvature"] >= 1.05 for t in ts):
+    if len(ts) != 4 or not any(t["curvature"] >= 1.05 for t in ts):
+        return False
+    # A mix: at least two shape classes, a touching pair and two tubers lying alone.
+    if len({t["shape_class"] for t in ts}) < 2 or sum(not t["adjacent_ids"] for t in ts) not in (2, 3):
         return False
     for t in ts:
         if t["pixel"] is None or t["touches_border"] or t["visible_fraction"] < 0.6:
