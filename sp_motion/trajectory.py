@@ -2,10 +2,11 @@
 
 A :class:`TimedPath` is one rest-to-rest piece produced by :func:`sp_motion.timing.time_path`:
 a geometric joint path ``q(s)`` (cubic spline in the path coordinate ``s``, the cumulative
-joint-space distance in rad) and a time law ``s(t)`` that is piecewise constant-acceleration
-between gridpoints (toppra's ``ParametrizeConstAccel`` output, evaluated here vectorised —
-toppra's own evaluator loops in Python per sample).  A :class:`Trajectory` chains named pieces
-in time; it is what a pick plan carries.
+joint-space distance in rad) and a time law ``s(t)``: toppra's constant-acceleration
+parametrization between gridpoints (``ParametrizeConstAccel``, evaluated here vectorised --
+toppra's own evaluator loops in Python per sample), optionally moving-averaged over a few ms
+so that the acceleration is continuous and the jerk bounded.  A :class:`Trajectory` chains
+named pieces in time; it is what a pick plan carries.
 
 Sampling convention: ``sample(t)`` is right-continuous.  Before the start and from the end on,
 the robot is at rest (``qd = qdd = 0``); at an internal piece boundary the state of the piece

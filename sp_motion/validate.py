@@ -2,7 +2,7 @@
 
 Checks on the samples ``t_k, q_k, qd_k, qdd_k`` (rad, rad/s, rad/s²):
 
-* all values finite, ``t`` uniformly spaced (a final sample may hold the rest state);
+* all values finite, ``t`` uniformly spaced (the last step may be shorter);
 * positions within ``[q_min, q_max]``, ``|qd| <= qd_max``, ``|qdd| <= qdd_max``;
 * continuity: ``|q_{k+1} - q_k| <= dt · qd_max`` (no jumps);
 * consistency with finite differences: over every sample interval the mean velocity
@@ -36,7 +36,8 @@ class Tolerances:
 
     ``q`` (rad) on position limits; ``rel`` relative slack on velocity/acceleration limits;
     ``fd_vel`` / ``fd_acc`` slack of the finite-difference brackets as fractions of qd_max /
-    qdd_max (the velocity bracket also allows the A·dt/4 a peak inside an interval can add); ``rest`` (fraction of qd_max) for "at rest" at both ends.
+    qdd_max (the velocity bracket also allows the qdd_max·dt/4 that a velocity peak inside an
+    interval can add); ``rest`` (fraction of qd_max) for "at rest" at both ends.
     """
 
     q: float = 1e-7
