@@ -166,7 +166,7 @@ def metric_width(camera: Camera, a_px: np.ndarray, b_px: np.ndarray, z_top: floa
 
 
 def centreline_axis_3d(depth_m: np.ndarray, camera: Camera, inst: Instance2D, axis_px: np.ndarray,
-                       trim: float = 0.1) -> np.ndarray | None:
+                       trim: float = 0.1, iterations: int = 3) -> np.ndarray | None:
     """3D axis as a line fit to the tuber's centre line, rebuilt from the mask and the depth.
 
     For each 1-px slice across the 2D axis, the chord midpoint is on the projected centre line
@@ -204,10 +204,28 @@ def centreline_axis_3d(depth_m: np.ndarray, camera: Camera, inst: Instance2D, ax
     sb = k[keep] + s.min()
     px = inst.centroid + sb[:, None] * a + mid[keep][:, None] * n
     P = camera.deproject(px, zs[keep])
+    ray = P / np.linalg.norm(P, axis=1, keepdims=True)
     f = np.sqrt(camera.fx * camera.fy)
-    r = 0.5 * chord[keep] * (zs[keep] / f)
-    r = r * (1 + r / zs[keep])  # the silhouette is at the centre line, r deeper than the top
-    C = P + r[:, None] * P / np.linalg.norm(P, axis=1, keepdims=True)
-    Q = C - C.mean(axis=0)
+    rk = 0.5 * chord[keep] * (zs[keep] / f)
+    rk = rk * (1 + rk / zs[keep])  # the silhouette is at the centre line, r deeper than the top
+    C = P + rk[:, None] * ray
+    for _ in range(iterations):
+        axis, c0 = _line_fit(C)
+        # The surface point seen at a slice belongs to another cross-section when the axis
+        # is tilted: it lies d·cosθ along the axis from the slice's centre-line point, where
+        # the radius differs on a tapered tuber. Take the radius there and d = r / sinθ.
+        cos = np.abs(ray @ axis)
+        sin = np.sqrt(np.maximum(1 - cos ** 2, 0.25))
+        foot = c0 + ((P - c0) @ axis)[:, None] * axis[None, :]
+        kf = (camera.project(foot) - inst.centroid) @ a - s.min()
+        r = np.interp(kf, k[keep], rk)
+        C = P + (r / sin)[:, None] * ray
+    return _line_fit(C)[0]
+
+
+def _line_fit(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(unit direction, centroid) of the least-squares line through 3D points."""
+    c = points.mean(axis=0)
+    Q = points - c
     _, vecs = np.linalg.eigh(Q.T @ Q)
-    return vecs[:, 2]
+    return vecs[:, 2], c

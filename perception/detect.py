@@ -41,9 +41,10 @@ class DetectConfig:
     erode_px: mask erosion before the 3D PCA (drops mixed tuber/soil depths at the outline).
     axis3d: "centreline" (line fit to centre-line points rebuilt from chord midpoints, depth
         and the local radius), "pca" (PCA of the deprojected mask points), "endpoints"
-        (deprojected ends of the 2D axis), or "auto": centreline for slender outlines
-        (L ≥ 1.8 W in pixels: a long lever arm for the tilt), PCA for sturdy ones (more
-        points to average). axis="hough" always uses end points along the Hough direction.
+        (deprojected ends of the 2D axis), or "auto": centreline for elongated outlines
+        (L ≥ 1.2 W in pixels), PCA for near-round ones, whose centre line has no direction to
+        fit (their axis is arbitrary; PCA keeps the length estimate stable).
+        axis="hough" always uses end points along the Hough direction.
     hough_source: "mask" (Canny on the instance mask) or "image" (Canny on the grey image,
         kept in a band around the instance outline).
     border_penalty: score factor for tubers cut by the image border (their length is unknown,
@@ -195,14 +196,19 @@ def _measure(det: Detection, depth_m: np.ndarray, camera: Camera, gray: np.ndarr
     D = camera.deproject(pixel, z)
     det.point_camera = D
 
-    # Widths: round cross-section whose silhouette lies half a width below the top surface.
+    # Sizes: round cross-section whose silhouette lies half a width below the top surface.
+    # W is measured at the widest place, with the depth seen there (the grasp pixel may be on
+    # the outline, where the surface already falls away).
     perp = np.array([-a2[1], a2[0]])
+    z_w = window_depth(depth_m, inst, inst.widest, cfg.window_half, cfg.min_valid_depth,
+                       cfg.max_window_half)[0]
+    z_w = z_w if np.isfinite(z_w) else z
     half_w = inst.width_px / 2
-    det.width_m = metric_width(camera, pixel - half_w * perp, pixel + half_w * perp, z)
+    det.width_m = metric_width(camera, inst.widest - half_w * perp, inst.widest + half_w * perp, z_w)
     det.section_px = cross_section(inst, pixel, a2)
     if det.section_px is not None:
         det.grasp_width_m = metric_width(camera, det.section_px[0], det.section_px[1], z)
-    z_centre = z + det.width_m / 2
+    z_centre = z_w + det.width_m / 2
 
     s = (inst.contour - inst.centroid) @ a2
     ends = (inst.centroid + (s.min() - 0.5) * a2, inst.centroid + (s.max() + 0.5) * a2)
@@ -211,7 +217,7 @@ def _measure(det: Detection, depth_m: np.ndarray, camera: Camera, gray: np.ndarr
     a3 = None
     how = cfg.axis3d
     if how == "auto":
-        how = "centreline" if inst.length_px >= 1.8 * inst.width_px else "pca"
+        how = "centreline" if inst.length_px >= 1.2 * inst.width_px else "pca"
     if det.axis_method == "pca" and how == "pca":
         pts = instance_points(depth_m, camera, inst, cfg.erode_px)
         a3 = pca_axis_3d(pts, ref, gate_m=0.5 * length_plane + det.width_m)

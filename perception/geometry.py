@@ -57,6 +57,7 @@ class Instance2D:
     centroid_outside: bool              # moments centroid not on the mask (bent tubers)
     nearest_contour: np.ndarray         # contour point nearest the centroid, seed 001 eq. 3
     mean_confidence: float = 1.0        # mean mask probability over the instance
+    widest: np.ndarray | None = None    # centre (u, v) of the largest inscribed disc (W)
     meta: dict = field(default_factory=dict)
 
     def contains(self, uv: np.ndarray) -> bool:
@@ -159,7 +160,7 @@ def instance_geometry(inst_id: int, roi_raw: np.ndarray, bbox: tuple[int, int, i
     s = (pts - c) @ axis
     # +1: extreme pixel centres are one pixel closer than the extreme pixel edges.
     length = float(s.max() - s.min() + 1.0)
-    width = _inscribed_diameter(filled, contours)
+    width, disc = _inscribed_disc(filled, contours)
     H, W = image_shape[:2]
     touches = x == 0 or y == 0 or x + w >= W or y + h >= H
     d2 = np.sum((pts - c) ** 2, axis=1)
@@ -168,13 +169,16 @@ def instance_geometry(inst_id: int, roi_raw: np.ndarray, bbox: tuple[int, int, i
         area_px=int(m["m00"]), contour=pts, centroid=c, centroid_contour=pts.mean(axis=0),
         axis=axis, eigenvalues=(float(evals[1]), float(evals[0])), length_px=length,
         width_px=width, touches_border=bool(touches), centroid_outside=False,
-        nearest_contour=pts[int(np.argmin(d2))], mean_confidence=float(confidence))
+        nearest_contour=pts[int(np.argmin(d2))], mean_confidence=float(confidence),
+        widest=disc + (x, y))
     inst.centroid_outside = not inst.contains(c)
     return inst
 
 
-def _inscribed_diameter(filled: np.ndarray, contours: list[np.ndarray]) -> float:
-    """Diameter (px) of the largest disc inside the region = max width ⟂ the local centre line.
+def _inscribed_disc(filled: np.ndarray, contours: list[np.ndarray]) -> tuple[float, np.ndarray]:
+    """(diameter px, centre (u, v) in the ROI) of the largest disc inside the region.
+
+    Its diameter is the tuber's maximum width ⟂ the local centre line (Table 4's W).
 
     The fast 5×5 distance transform (~1% low) locates the disc; the exact radius is then the
     distance from the 3×3 candidate centres around it to the outline polygon (through the
@@ -183,13 +187,14 @@ def _inscribed_diameter(filled: np.ndarray, contours: list[np.ndarray]) -> float
     padded = cv2.copyMakeBorder(filled, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
     dist = cv2.distanceTransform(padded, cv2.DIST_L2, 5)
     _, _, _, (c, r) = cv2.minMaxLoc(dist)
-    best = 0.0
+    best, centre = 0.0, np.array([c - 1.0, r - 1.0])
     for dr in (-1, 0, 1):
         for dc in (-1, 0, 1):
             p = (float(c + dc - 1), float(r + dr - 1))
             d = min((cv2.pointPolygonTest(cnt, p, True) for cnt in contours), key=abs)
-            best = max(best, d)
-    return float(2.0 * best + 1.0)
+            if d > best:
+                best, centre = d, np.array(p)
+    return float(2.0 * best + 1.0), centre
 
 
 def analyze_mask(mask: np.ndarray, threshold: float = 0.5, min_area: int = 200,

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from perception.camera import Camera
-from perception.deproject import (depth_to_metres, endpoint_axis_3d, instance_points, metric_width,
-                                  pca_axis_3d, window_depth)
+from perception.deproject import (centreline_axis_3d, depth_to_metres, endpoint_axis_3d, instance_points,
+                                  metric_width, pca_axis_3d, window_depth)
 from perception.geometry import analyze_mask
 from perception_synth import render, spindle
 from sp_motion.errors import ImageError
@@ -76,6 +76,22 @@ def test_pca_and_endpoint_axes_recover_tilt(tilted):
     # the gate drops far points (soil seen through a sloppy mask)
     noisy = np.vstack([pts, pts[:200] + [0, 0, 0.3]])
     assert np.degrees(np.arccos(abs(pca_axis_3d(noisy, gate_m=0.1) @ true))) < 1.5
+
+
+def test_centreline_axis_recovers_steep_tilt_of_a_tapered_tuber():
+    """A spindle leaning 25° (on another tuber), seen off-nadir: the taper correction matters."""
+    tb = spindle((0.58, 0.12), 0.24, 0.07, 0.6, tilt=np.radians(25))
+    tb.centres[:, 2] += 0.06
+    _, depth, inst = render(CAM, [tb])
+    (i2d,) = analyze_mask(inst > 0)
+    z = depth_to_metres(depth, CAM)
+    true = CAM.T_base_camera.rotation.T @ tb.axis
+    err = lambda a: np.degrees(np.arccos(abs(a @ true)))  # noqa: E731
+    corrected = centreline_axis_3d(z, CAM, i2d, i2d.axis)
+    plain = centreline_axis_3d(z, CAM, i2d, i2d.axis, iterations=0)
+    assert err(corrected) < 1.0
+    assert err(plain) > err(corrected) + 1.0
+    assert centreline_axis_3d(np.full_like(z, np.nan), CAM, i2d, i2d.axis) is None
 
 
 def test_metric_width_of_round_section():
