@@ -151,6 +151,24 @@ class TimedPath:
             return self.t_grid.copy()
         return np.union1d(self.t_grid, self.t_grid + self.smoothing)
 
+    def sample_path(self, step: float = 0.02) -> np.ndarray:
+        """Configurations (M, nq) along the interpolated path, at most ``step`` rad apart.
+
+        For collision checks of the path actually followed (the spline between waypoints,
+        not the straight segments joining them); includes both ends.
+        """
+        if not (np.isfinite(step) and step > 0):
+            raise InputError(f"step must be a positive number, got {step}")
+        if self._q is None:
+            return self.waypoints[:1].copy()
+        a, b = float(self.gridpoints[0]), float(self.gridpoints[-1])
+        # s is chord length, the spline can be longer: space by the largest |dq/ds|
+        speed = np.max(np.linalg.norm(self._dq(np.linspace(a, b, 4 * len(self.waypoints) + 65)), axis=1))
+        n = max(2, int(np.ceil((b - a) * speed * 1.05 / step)) + 1)
+        q = self._q(np.linspace(a, b, n))
+        q[0], q[-1] = self.waypoints[0], self.waypoints[-1]
+        return q
+
     def _base(self, t: np.ndarray):
         """Unsmoothed law at t: (s, sd, sdd, integral of s from 0); at rest outside [0, T)."""
         T = self.t_grid[-1]

@@ -124,3 +124,17 @@ def test_unsorted_times_sample_like_sorted_ones():
     order = np.argsort(t)
     for a, b in zip(traj.sample(t), traj.sample(t[order])):
         np.testing.assert_array_equal(a[order], b)
+
+
+def test_sample_path_follows_the_spline_not_the_polyline():
+    q0, q1, q2 = np.zeros(NQ), np.full(NQ, 0.5), np.r_[1.0, np.zeros(NQ - 1)]
+    piece = time_path(np.array([q0, q1, q2]), LIM)
+    qs = piece.sample_path(step=0.01)
+    np.testing.assert_array_equal(qs[[0, -1]], [q0, q2])
+    assert np.max(np.linalg.norm(np.diff(qs, axis=0), axis=1)) <= 0.01 + 1e-12
+    # every sampled configuration lies on the timed trajectory
+    t = np.linspace(0.0, piece.duration, 20001)
+    q_traj = piece.sample(t)[0]
+    d = np.min(np.linalg.norm(qs[:, None, :] - q_traj[None, ::10, :], axis=2), axis=1)
+    assert d.max() < 2e-3
+    assert hold(q0, 1.0).sample_path().shape == (1, NQ)
