@@ -64,6 +64,12 @@ def cartesian_line(ik: IKSolver, q_start, T_start: pin.SE3, T_end: pin.SE3, *, s
     (which must already reach ``T_start``). Raises CartesianPathError (IK fails on the line,
     joint jump, or no convergence to the line)."""
     robot = ik.robot
+    model, data, fid = robot.model, robot.data(), robot.tcp_frame_id
+
+    def tcp_position(q: np.ndarray) -> np.ndarray:
+        pin.framesForwardKinematics(model, data, q)
+        return data.oMf[fid].translation
+
     q0 = np.asarray(q_start, dtype=float)
     length = float(np.linalg.norm(T_end.translation - T_start.translation))
     angle = float(np.linalg.norm(pin.log3(T_start.rotation.T @ T_end.rotation)))
@@ -71,7 +77,7 @@ def cartesian_line(ik: IKSolver, q_start, T_start: pin.SE3, T_end: pin.SE3, *, s
     s_list = list(np.linspace(0.0, 1.0, n + 1))
     qs = [q0]
     a, b = T_start.translation, T_end.translation
-    max_dev = float(distance_to_segment(robot.fk(q0).translation, a, b))
+    max_dev = float(distance_to_segment(tcp_position(q0), a, b))
     i, splits = 1, 0
     while i < len(s_list):
         s = s_list[i]
@@ -81,7 +87,7 @@ def cartesian_line(ik: IKSolver, q_start, T_start: pin.SE3, T_end: pin.SE3, *, s
                 f"{what}: IK fails at {s * length * 1e3:.0f} of {length * 1e3:.0f} mm "
                 f"(residual {res.position_error * 1e3:.2f} mm)")
         jump = float(np.max(np.abs(res.q - qs[-1])))
-        mid_dev = float(distance_to_segment(robot.fk(0.5 * (res.q + qs[-1])).translation, a, b))
+        mid_dev = float(distance_to_segment(tcp_position(0.5 * (res.q + qs[-1])), a, b))
         if jump > max_joint_step or mid_dev > line_tolerance:
             if splits >= MAX_SPLITS or s - s_list[i - 1] < 1e-4:
                 raise CartesianPathError(

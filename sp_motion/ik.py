@@ -112,10 +112,16 @@ class IKSolver:
         self._frame.configure("tcp", "soft", 1.0, 1.0)
         self._posture = self._solver.add_joints_task()
         self._posture.configure("posture", "soft", self.posture_weight)
+        self._posture_w = self.posture_weight
         self._tcp_index = robot.tcp_frame  # placo looks frames up by name
         # placo stores joints in its own order; map ours to it (fixed base: q[7:])
         self._order = np.array([self._pr.get_joint_offset(n) - 7 for n in robot.joint_names])
         self.solve_steps = 0  # total QP steps (for statistics)
+
+    def _set_posture_weight(self, w: float) -> None:
+        if w != self._posture_w:
+            self._posture.configure("posture", "soft", w)
+            self._posture_w = w
 
     def _set_q(self, q: np.ndarray) -> None:
         full = np.empty(7 + q.size)
@@ -130,10 +136,11 @@ class IKSolver:
               posture_iters: int | None = None, seed_index: int = 0) -> IKResult:
         """Run IK from one ``seed`` (clipped into the limits); never raises for non-convergence."""
         q0 = np.clip(np.asarray(seed, dtype=float).reshape(self.robot.nq), self.q_lower, self.q_upper)
-        post = q0 if posture is None else np.asarray(posture, dtype=float)
-        self._posture.set_joints({n: float(v) for n, v in zip(self.robot.joint_names, post)})
         n_post = self.posture_iters if posture_iters is None else int(posture_iters)
-        self._posture.configure("posture", "soft", self.posture_weight if n_post > 0 else 0.0)
+        if n_post > 0:
+            post = q0 if posture is None else np.asarray(posture, dtype=float)
+            self._posture.set_joints({n: float(v) for n, v in zip(self.robot.joint_names, post)})
+        self._set_posture_weight(self.posture_weight if n_post > 0 else 0.0)
         self._frame.T_world_frame = target.homogeneous
         self._set_q(q0)
         pr, solver = self._pr, self._solver
@@ -147,7 +154,7 @@ class IKSolver:
                 it -= 1
                 break
             if posture_on and (it > n_post or (dp < 1e-3 and dr < 1e-2)):
-                self._posture.configure("posture", "soft", 0.0)
+                self._set_posture_weight(0.0)
                 posture_on = False
             try:
                 solver.solve(True)
