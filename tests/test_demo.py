@@ -119,3 +119,21 @@ def test_demo_executes_on_franky_sim(tmp_path):
     # Planned from where the simulator's arm actually was, not from the robot's home posture.
     np.testing.assert_allclose(plan.q[0], SIM_START_Q, atol=0.01)
     assert (tmp_path / "execution_log.csv").stat().st_size > 1000
+
+
+def test_the_next_grasp_is_tried_when_the_best_cannot_be_planned():
+    from types import SimpleNamespace
+
+    from sp_motion import Grasp, load_robot
+    from sp_motion.commands.demo import plan_first_feasible
+
+    dets = [SimpleNamespace(grasp=Grasp([0.5, 0.0, 0.03], [0, 1, 0], width=0.30)),  # wider than the hand
+            SimpleNamespace(grasp=Grasp([2.5, 0.0, 0.03], [0, 1, 0], width=0.05)),  # out of reach
+            SimpleNamespace(grasp=Grasp([0.5, 0.05, 0.03], [0, 1, 0], width=0.05))]
+    index, plan, attempts = plan_first_feasible(load_robot("fr3"), dets)
+    assert index == 2 and plan is not None
+    assert [i for i, _ in attempts] == [0, 1, 2] and attempts[2][1] == "planned"
+    assert attempts[0][1].startswith("InputError") and "exceeds" in attempts[0][1]
+    assert attempts[1][1].startswith(("UnreachableError", "NoFeasibleCandidateError"))
+    index, plan, attempts = plan_first_feasible(load_robot("fr3"), dets[:2])
+    assert index is None and plan is None and len(attempts) == 2

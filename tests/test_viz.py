@@ -240,3 +240,17 @@ def test_export_html_is_self_contained(tmp_path, plan, camera):
     assert 0.9e6 < path.stat().st_size < 8e6  # viewer JS (~0.85 MB) + collision meshes + cloud
     with pytest.raises(VisualizationError, match="needs the robot"):
         export_html(object(), None, tmp_path / "x.html")
+
+
+def test_export_html_from_a_saved_plan_file(tmp_path, plan):
+    from sp_motion.export import read_plan_json
+
+    plan.to_json(tmp_path / "plan.json", dt=0.01)
+    saved = read_plan_json(tmp_path / "plan.json")
+    vis = offline_visualizer()
+    viewer = PickViewer("fr3", vis, geometry="collision")
+    viewer.show_plan(saved, fps=10)
+    _, keys = _track(vis.window.animation(), "/meshcat/plan/tcp", "position")
+    np.testing.assert_allclose(keys[-1]["value"], plan.poses["lift"].translation, atol=2e-3)
+    path = export_html(saved, None, tmp_path / "saved.html", robot="fr3", geometry="collision")
+    assert "sp_motion pick plan (fr3)" in path.read_text()
