@@ -254,3 +254,30 @@ def test_export_html_from_a_saved_plan_file(tmp_path, plan):
     np.testing.assert_allclose(keys[-1]["value"], plan.poses["lift"].translation, atol=2e-3)
     path = export_html(saved, None, tmp_path / "saved.html", robot="fr3", geometry="collision")
     assert "sp_motion pick plan (fr3)" in path.read_text()
+
+
+def test_scene_from_the_bundled_folder_and_from_detections():
+    from perception.detect import detect
+
+    from sp_motion.commands.demo import DEMO_SCENE
+
+    scene = Scene.from_folder(DEMO_SCENE)
+    gt = scene.data.tubers
+    assert len(scene.meshes) == len(gt) > 0 and scene.camera.width == scene.rgb.shape[1]
+    bed = scene.data.gt["soil_bed"]
+    assert scene.bed_size == pytest.approx((2 * bed["half_size"][0], 2 * bed["half_size"][1]))
+    # Each mesh centre lies near its ground-truth pose.
+    centres = scene.tuber_nodes()
+    for t in gt:
+        np.testing.assert_allclose(centres[f"tuber_{t['id']}"][:2], np.asarray(t["pose_base"])[:2, 3], atol=0.03)
+    result = detect(scene.data.rgb, scene.data.depth_m, scene.camera, mask=scene.data.mask)
+    fitted = Scene.from_detection(result, scene.rgb, scene.depth)
+    assert len(fitted.tubers) == len(result.detections) > 0
+    for tuber, det in zip(fitted.tubers, result.detections):
+        name = scene.nearest_tuber(tuber.center)
+        assert name is not None, f"fitted {tuber.label} at {tuber.center} is near no mesh"
+        assert abs(abs(tuber.axis @ det.axis_base) - 1) < 1e-9
+    vis = offline_visualizer()
+    viewer = PickViewer("fr3", vis, geometry="collision")
+    drawn = viewer.show_scene(scene, point_stride=8)
+    assert drawn["tubers"] == len(gt) and drawn["points"] > 0.8 * (640 // 8) * (480 // 8)

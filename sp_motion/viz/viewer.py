@@ -10,6 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import meshcat
+import meshcat.animation
 import numpy as np
 
 from ..errors import InputError
@@ -107,7 +108,9 @@ class PickViewer:
         if animate:
             self.animation = plan_animation(self.robot_viz, plan, fps=fps, carried=carried,
                                             marker="plan/tcp")
-            self.vis.set_animation(self.animation, play=play, repetitions=repetitions)
+        else:  # drop the previous plan's keyframes, which would move the robot off this plan
+            self.animation = meshcat.animation.Animation()
+        self.vis.set_animation(self.animation, play=play and animate, repetitions=repetitions)
         return reasons
 
     def _carried(self, plan) -> list[Carry]:
@@ -140,7 +143,10 @@ class PickViewer:
     def caption(plan) -> str:
         """One or two lines about ``plan`` for the HTML overlay."""
         traj = getattr(plan, "trajectory", plan)
-        segs = ", ".join(f"{s.name} {s.t_end - s.t_start:.2f} s" for s in getattr(plan, "segments", []))
+        if getattr(plan, "picks", None) is not None:
+            segs = f"{len(plan.picks)} picks, one after another"
+        else:
+            segs = ", ".join(f"{s.name} {s.t_end - s.t_start:.2f} s" for s in getattr(plan, "segments", []))
         robot = getattr(getattr(plan, "robot", None), "name", getattr(plan, "robot", ""))
         head = f"sp_motion pick plan ({robot}), {float(traj.duration):.2f} s"
         cand = getattr(getattr(plan, "candidate", None), "name", None)
