@@ -59,8 +59,11 @@ class PlanConfig:
     grasp width − ``grip_squeeze``), ``grip_squeeze``.
     Numerics: ``cartesian_step`` (m between line waypoints), ``max_joint_step`` (rad per line
     waypoint), ``line_tolerance`` (m, TCP deviation between waypoints), ``ik_random_seeds``,
-    ``transfer_check_step`` (rad between transfer collision checks), ``timing_gridpoints``,
-    ``timing_safety``, ``dt`` (validation / export sampling, s).
+    ``transfer_check_step`` (rad between transfer collision checks), ``timing_gridpoints``
+    (toppra grid of the transfer; None = timing's default), ``line_gridpoints`` (grid of the
+    short approach/lift/retreat lines: 25 costs 0.2 % of motion time against 60 and saves ~25 %
+    of their timing; limits are verified densely either way), ``timing_safety``, ``dt``
+    (validation / export sampling, s).
     """
 
     approach_distance: float = 0.10
@@ -93,6 +96,7 @@ class PlanConfig:
     ik_random_seeds: int = 3
     transfer_check_step: float = 0.05
     timing_gridpoints: int | None = None
+    line_gridpoints: int | None = 25
     timing_safety: float = 0.98
     dt: float = 1e-3
 
@@ -139,6 +143,10 @@ class PlanConfig:
             setattr(self, name, v)
         if self.gripper_close_duration is not None and not (self.gripper_close_duration >= 0):
             raise InputError("config gripper_close_duration must be >= 0 s")
+        for name in ("timing_gridpoints", "line_gridpoints"):
+            v = getattr(self, name)
+            if v is not None and (not isinstance(v, int) or v < 2):
+                raise InputError(f"config {name} must be an integer >= 2 or null, got {v!r}")
         if int(self.approach_distance_steps) < 1 or int(self.ik_random_seeds) < 0:
             raise InputError("config approach_distance_steps must be >= 1 and ik_random_seeds >= 0")
         return self
@@ -375,7 +383,7 @@ class PickPlanner:
 
         def timed_line(line: CartesianPath):
             return time_path(line.q, lim, path_points=line.points, path_speed_max=c.cartesian_speed,
-                             gridpoints=gp, safety=sf)
+                             gridpoints=c.line_gridpoints, safety=sf)
 
         open_w, grip_w = self._open_width(grasp), self._grip_width(grasp)
         pieces = [("transfer", time_path(leg, lim, gridpoints=gp, safety=sf)) for leg in transfer]
