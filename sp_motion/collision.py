@@ -69,7 +69,6 @@ class CollisionChecker:
         gm = robot.collision_model.copy()
         _convexify(gm)
         self.geom_model = gm
-        self._robot_geoms = list(range(gm.ngeoms))
         names = [go.name for go in gm.geometryObjects]
         frames = robot.model.frames
         link_of = [frames[go.parentFrame].name for go in gm.geometryObjects]
