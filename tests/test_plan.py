@@ -281,3 +281,24 @@ def test_transfer_goes_via_home_when_the_straight_line_collides():
     q_pre = plan.trajectory.sample(legs[1].t_end)[0]
     assert planner.collision.first_collision(interpolate_joint_path(q0, q_pre, 0.05)) is not None
     _check_limits_1khz(plan)
+
+
+def test_offset_tier_used_only_when_tier_0_fails(tmp_path):
+    """With wrist 3 restricted, a 75° tuber can be taken neither straight nor flipped; a ±30°
+    yaw offset (tier 2, closing axis 30° off perpendicular) is then chosen and reported."""
+    robot = _restricted_ur5(tmp_path)
+    th = math.radians(75.0)
+    g = Grasp([0.5, 0.0, 0.03], [math.cos(th), math.sin(th), 0.0])
+    with pytest.raises(NoFeasibleCandidateError):
+        plan_pick(robot, g, config=PlanConfig(tilt_offsets_deg=[]))
+    plan = plan_pick(robot, g, config=PlanConfig(tilt_offsets_deg=[], yaw_offsets_deg=[30, -30]))
+    status = {c.name: c.status for c in plan.candidates}
+    assert plan.candidate.tier == 2 and status["nominal"] == status["flip"] == "failed"
+    q_g = plan.trajectory.sample(plan.segment("grasp").t_start)[0]
+    closing = robot.fk(q_g).rotation[:, 1]
+    assert math.degrees(math.asin(abs(closing @ g.axis))) == pytest.approx(30.0, abs=0.2)
+    # with a feasible tier 0, the offsets are not even evaluated
+    easy = plan_pick(robot, Grasp([0.5, 0.0, 0.03], [1.0, 0.0, 0.0]),
+                     config=PlanConfig(tilt_offsets_deg=[], yaw_offsets_deg=[30, -30]))
+    assert easy.candidate.tier == 0
+    assert all(c.status == "not evaluated" for c in easy.candidates if c.candidate.tier > 0)
