@@ -19,9 +19,9 @@ q_home: [-0.245, -1.687, 1.761, -1.6448, -1.5708, -0.245]
 # Source: Universal Robots UR5 technical specifications (CB3 datasheet): working range ±360°
 # on every joint, max joint speed 180°/s (π rad/s) on every joint, tool speed 1 m/s.
 # Position range here is the URDF's ±π (the joint_limited variant used by planners: it keeps
-# IK away from 2π-equivalent branches). UR publishes no joint acceleration or jerk limits: the
-# acceleration below is the URScript/PolyScope default maximum for joint moves scaled down
-# (conservative 8 rad/s²), the jerk an assumed value used only by jerk-aware consumers.
+# IK away from 2π-equivalent branches). UR publishes no joint acceleration or jerk limits:
+# 8 rad/s² is an ASSUMED conservative value (URScript's movej default is a = 1.4 rad/s²; lower
+# it with PlanConfig.acceleration_scaling), the jerk likewise assumed, for jerk-aware consumers.
 limits:
   q_min:    [-3.14159265, -3.14159265, -3.14159265, -3.14159265, -3.14159265, -3.14159265]
   q_max:    [ 3.14159265,  3.14159265,  3.14159265,  3.14159265,  3.14159265,  3.14159265]
