@@ -30,13 +30,22 @@ instance PNG):
   rasterized projected area (agrees with an unoccluded mask to ~1-2 %).
 - ``touches_border``: the tuber's mask touches the image border or its projection leaves the
   image. ``fully_visible``: not touching the border and ``visible_fraction`` >= 0.95.
-- ``adjacent_ids``: ids of tubers whose visible masks touch this one (8-neighbourhood).
-- ``pose_base``: 4x4 pose of the tuber's local frame (origin: chord midpoint on the centreline;
-  x: chord axis, y: bend side, z: up when lying flat); ``placement``: free | touch | overlap.
+- ``adjacent_ids``: ids of tubers whose visible masks touch this one (8-neighbourhood);
+  ``bbox`` [u0, v0, u1, v1] (inclusive) of the visible mask.
+- ``pose_base``: 4x4 pose of the tuber's local frame (origin: midpoint of the chord between the
+  centreline end points; x: chord axis, y: towards the bend, z: up when lying flat);
+  ``placement``: free | touch | overlap (resting across another tuber).
+
+Tubers with no visible pixel keep their entry (``visible_px`` 0, ``pixel`` and points null).
 
 Scene level: ``soil`` (red | sandy), ``lighting`` (morning | noon | evening) with
-``light``, ``n_tubers``, ``seed`` ([dataset seed, index]), ``generator``, ``camera_mode``,
-``soil_bed`` (centre and half size of the textured soil plane), ``clutter`` counts.
+``light`` (sun direction in the base frame, colours), ``n_tubers``, ``seed`` ([dataset seed,
+index]), ``generator``, ``width`` / ``height``, ``camera_mode`` (mast | wrist), ``soil_bed``
+(centre and half size of the textured soil plane z = 0, for viewers), ``clutter`` counts.
+
+Images: rgb (sensor noise, auto exposure, slight blur), depth (uint16 mm with the D435-like
+noise of :mod:`perception.scenes.noise`; 0 = hole), instance (uint16), mask (0/255 =
+instance > 0). The noise-free depth is only in memory (``Scene.depth_clean_m``).
 """
 
 from __future__ import annotations
@@ -249,6 +258,13 @@ class _Region:
         return self.corners.mean(0)
 
 
+def _lying_pitch(rng: np.random.Generator, hc: float, length: float) -> float:
+    """Small tilt of a lying tuber that keeps both tips above the soil, so the visible length
+    (and the shape class measured from the image) is the true one."""
+    lim = min(0.08, float(np.arcsin(min(1.0, 0.8 * hc / (length / 2)))))
+    return float(np.clip(rng.normal(0, 0.03), -lim, lim))
+
+
 def _place(rng, bed: _Bed, mesh: TuberMesh, region: _Region, cfg: SceneConfig, tid: int) -> Tuber | None:
     r = mesh.spec.radius_m
     fl = mesh.spec.flatten
@@ -262,8 +278,8 @@ def _place(rng, bed: _Bed, mesh: TuberMesh, region: _Region, cfg: SceneConfig, t
         roll = rng.normal(0, 0.1)
         if mode == "free":
             yaw = rng.uniform(-np.pi, np.pi)
-            pitch = float(np.clip(rng.normal(0, 0.03), -0.08, 0.08))
             hc = r * rng.uniform(0.05, 0.8)  # centreline above the soil: the full width stays visible
+            pitch = _lying_pitch(rng, hc, mesh.length_m)
             tb = Tuber(tid, mesh, _rot(yaw, pitch, roll), np.array([*region.sample(rng), hc]), mode)
             if bed.clearance(tb) > 0.004:
                 return tb
@@ -272,8 +288,8 @@ def _place(rng, bed: _Bed, mesh: TuberMesh, region: _Region, cfg: SceneConfig, t
             other = bed.tubers[j]
             ax = other.R[:, 0]
             yaw = np.arctan2(ax[1], ax[0]) + rng.normal(0, 0.3) + (np.pi if rng.random() < 0.5 else 0)
-            pitch = float(np.clip(rng.normal(0, 0.03), -0.08, 0.08))
             hc = r * rng.uniform(0.1, 0.8)
+            pitch = _lying_pitch(rng, hc, mesh.length_m)
             side = np.array([-ax[1], ax[0]]) * (1 if rng.random() < 0.5 else -1)
             along = np.array([ax[0], ax[1]]) * rng.uniform(-0.4, 0.4) * other.mesh.length_m
             lo, hi = 0.0, r + other.mesh.spec.radius_m + 0.2
