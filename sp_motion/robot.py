@@ -190,6 +190,8 @@ class Robot:
             raise RobotModelError(f"{yaml_path}: only 1-DoF revolute/prismatic arm joints are supported")
         if not self.model.existFrame(self.tcp_frame):
             raise RobotModelError(f"{yaml_path}: TCP frame {self.tcp_frame!r} missing after augmentation")
+        if not self.model.existFrame(self.flange_frame):
+            raise RobotModelError(f"{yaml_path}: flange_frame {self.flange_frame!r} is not a frame of the URDF")
         self.tcp_frame_id: int = self.model.getFrameId(self.tcp_frame)
         self.srdf_pairs = self._srdf_pairs(spec, base_dir)
         self._data = self.model.createData()
@@ -335,7 +337,12 @@ class Robot:
     def fk(self, q, frame: str | None = None) -> pin.SE3:
         """``world_T_frame`` at joint positions ``q`` (default frame: the TCP)."""
         q = self.check_q(q)
-        fid = self.tcp_frame_id if frame is None else self.model.getFrameId(frame)
+        if frame is None:
+            fid = self.tcp_frame_id
+        elif self.model.existFrame(frame):
+            fid = self.model.getFrameId(frame)
+        else:
+            raise InputError(f"{self.name} has no frame {frame!r}")
         pin.framesForwardKinematics(self.model, self._data, q)
         return pin.SE3(self._data.oMf[fid])
 
