@@ -132,6 +132,8 @@ def main() -> None:
                 r = bench(paths, lim, grid, jerk, lambda wp, _p: refs[id(wp)])
                 row("smooth curve", n, grid, jerk, r, "2000 gridpoints")
 
+    parametrizer_comparison(rng, lim, max(10, args.repeats // 2))
+
     # validation of a 3-piece trajectory at 1 kHz
     q = random_q(rng, lim)
     pieces = []
@@ -149,6 +151,45 @@ def main() -> None:
           f"({int(np.ceil(traj.duration * 1e3)) + 1} samples x {lim.nq} joints): "
           f"median {np.median(ts) * 1e3:.2f} ms, p95 {np.percentile(ts, 95) * 1e3:.2f} ms")
     pick_plan_stages(args.repeats)
+
+
+def parametrizer_comparison(rng, lim, repeats: int) -> None:
+    """toppra's own TOPPRA class with its two parametrizers vs time_path, same grid (100)."""
+    import toppra
+    import toppra.algorithm
+    import toppra.constraint as tc
+
+    vel = tc.JointVelocityConstraint(lim.qd_max * SAFETY)
+    acc = tc.JointAccelerationConstraint(lim.qdd_max * SAFETY,
+                                         discretization_scheme=tc.DiscretizationType.Interpolation)
+    paths = [smooth_path(rng, lim, 10) for _ in range(repeats)]
+    print("\nparametrizers on 10-waypoint curves, 100 gridpoints (peak ratios at 1 kHz):")
+    print(f"{'method':<44}{'ms med':>8}{'qd/lim':>8}{'qdd/lim':>9}")
+    for name in ("ParametrizeSpline", "ParametrizeConstAccel"):
+        ts, rv, ra = [], [], []
+        for wp in paths:
+            s = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(wp, axis=0), axis=1))))
+            t0 = time.perf_counter()
+            path = toppra.SplineInterpolator(s, wp)
+            inst = toppra.algorithm.TOPPRA([vel, acc], path, gridpoints=np.linspace(0, s[-1], 100),
+                                           solver_wrapper="seidel", parametrizer=name)
+            traj = inst.compute_trajectory(0.0, 0.0)
+            ts.append(time.perf_counter() - t0)
+            t = np.linspace(0.0, traj.duration, int(traj.duration * 1e3) + 1)
+            rv.append(np.max(np.abs(traj(t, 1)) / lim.qd_max))
+            ra.append(np.max(np.abs(traj(t, 2)) / lim.qdd_max))
+        print(f"{'toppra TOPPRA + ' + name:<44}{np.median(ts) * 1e3:>8.2f}{max(rv):>8.3f}{max(ra):>9.3f}")
+    for jerk in (False, True):
+        ts, rv, ra = [], [], []
+        for wp in paths:
+            t0 = time.perf_counter()
+            piece = time_path(wp, lim, gridpoints=100, limit_jerk=jerk)
+            ts.append(time.perf_counter() - t0)
+            a, b, _ = ratios(piece, lim)
+            rv.append(a)
+            ra.append(b)
+        label = f"sp_motion time_path (limit_jerk={jerk})"
+        print(f"{label:<44}{np.median(ts) * 1e3:>8.2f}{max(rv):>8.3f}{max(ra):>9.3f}")
 
 
 def pick_plan_stages(repeats: int) -> None:
