@@ -229,3 +229,66 @@ def _line_fit(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     Q = points - c
     _, vecs = np.linalg.eigh(Q.T @ Q)
     return vecs[:, 2], c
+
+
+def cut_at_depth_steps(binary: np.ndarray, depth_m: np.ndarray, jump_m: float = 0.008,
+                       crease_m: float = 0.004, min_core_px: int = 50) -> np.ndarray:
+    """Binary mask with thin cuts where touching or overlapping tubers meet (uint8 0/1).
+
+    A tuber's outline is where its surface turns vertical, so the depth jumps by more than
+    ``jump_m`` between neighbouring pixels there — also where it touches another tuber or lies
+    on one, which a 2D mask alone cannot show. The mask minus those jump pixels falls apart
+    into cores (one per tuber); every mask pixel goes to its nearest core, and the pixels
+    where two cores' regions meet are removed (an 8-connected cut, ~2 px wide).
+    """
+    b = binary > 0
+    valid = np.isfinite(depth_m)
+    z = np.where(valid, depth_m, 0.0).astype(np.float32)
+    H, W = z.shape
+    jump = np.zeros((H, W), np.float32)
+    for sl_a, sl_b in (((slice(None), slice(1, None)), (slice(None), slice(None, -1))),
+                       ((slice(1, None), slice(None)), (slice(None, -1), slice(None)))):
+        both = valid[sl_a] & valid[sl_b]
+        d = np.where(both, np.abs(z[sl_a] - z[sl_b]), 0.0)
+        jump[sl_a] = np.maximum(jump[sl_a], d)
+        jump[sl_b] = np.maximum(jump[sl_b], d)
+    crease = _creases(z, valid, b, crease_m)
+    core = (b & valid & (jump <= jump_m) & ~crease).astype(np.uint8)
+    n, lab = cv2.connectedComponents(core, connectivity=4)
+    if n <= 2:
+        return b.astype(np.uint8)
+    area = np.bincount(lab.ravel(), minlength=n)
+    small = area < min_core_px
+    small[0] = False
+    lab[small[lab]] = 0
+    if np.count_nonzero(~small[1:]) < 2:
+        return b.astype(np.uint8)
+    # Nearest core of every pixel: OpenCV labels each zero (core) pixel separately; map back.
+    src = (lab == 0).astype(np.uint8)
+    _, near = cv2.distanceTransformWithLabels(src, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
+    lut = np.zeros(int(near.max()) + 1, np.int32)
+    lut[near[lab > 0]] = lab[lab > 0]
+    full = np.where(b, lut[near], 0).astype(np.uint16)
+    k = np.ones((3, 3), np.uint8)
+    hi = cv2.dilate(full, k)
+    lo = cv2.erode(np.where(full > 0, full, np.uint16(65535)).astype(np.uint16), k)
+    cut = (full > 0) & ((hi != full) | (lo != full))
+    return (b & ~cut).astype(np.uint8)
+
+
+def _creases(z: np.ndarray, valid: np.ndarray, inside: np.ndarray, crease_m: float, k: int = 3) -> np.ndarray:
+    """Mask pixels where the (median-smoothed) depth is a fold: deeper than both pixels ``k``
+    away along a row, column or diagonal by more than ``crease_m``, all three on the mask."""
+    zs = cv2.medianBlur(np.where(valid, z, 0).astype(np.float32), 5)
+    ok = inside & valid & (zs > 0)
+    H, W = z.shape
+    out = np.zeros((H, W), bool)
+    pad = np.pad(zs, k, mode="constant")
+    okp = np.pad(ok, k, mode="constant")
+    for du, dv in ((k, 0), (0, k), (k, k), (k, -k)):
+        a = pad[k + dv:k + dv + H, k + du:k + du + W]
+        c = pad[k - dv:k - dv + H, k - du:k - du + W]
+        oa = okp[k + dv:k + dv + H, k + du:k + du + W]
+        oc = okp[k - dv:k - dv + H, k - du:k - du + W]
+        out |= ok & oa & oc & (zs - a > crease_m) & (zs - c > crease_m)
+    return out

@@ -18,9 +18,10 @@ from sp_motion.errors import CheckpointError, ImageError, InputError
 from sp_motion.grasp import Grasp
 
 from .camera import Camera
-from .deproject import (centreline_axis_3d, depth_to_metres, endpoint_axis_3d, instance_points, metric_length,
-                        metric_width, pca_axis_3d, valid_fraction, window_depth)
-from .geometry import (Instance2D, SplitConfig, analyze_mask, cross_section, hough_axis,
+from .deproject import (centreline_axis_3d, cut_at_depth_steps, depth_to_metres, endpoint_axis_3d,
+                        instance_points, metric_length, metric_width, pca_axis_3d, valid_fraction,
+                        window_depth)
+from .geometry import (Instance2D, SplitConfig, analyze_mask, binarize, cross_section, hough_axis,
                        instances_from_labels, render_labels)
 from .shape import classify_shape
 
@@ -49,6 +50,8 @@ class DetectConfig:
         kept in a band around the instance outline).
     border_penalty: score factor for tubers cut by the image border (their length is unknown,
         their class is reported "unclassified").
+    depth_cut_m: depth step (m) between neighbouring pixels that separates touching or
+        overlapping tubers in a binary mask (0 = 2D splitting only); not used for label images.
     """
 
     threshold: float = 0.5
@@ -62,6 +65,7 @@ class DetectConfig:
     axis3d: str = "auto"
     hough_source: str = "mask"
     border_penalty: float = 0.5
+    depth_cut_m: float = 0.008
 
 
 @dataclass
@@ -284,6 +288,10 @@ def detect(rgb: np.ndarray, depth: np.ndarray, camera: Camera, mask: np.ndarray 
     else:
         if mask is None:
             mask = _segment(rgb)
+        if cfg.depth_cut_m > 0:
+            cut = cut_at_depth_steps(binarize(mask, cfg.threshold), depth_m, cfg.depth_cut_m)
+            # keep a probability mask's confidences, zeroed on the cuts
+            mask = np.where(cut > 0, mask, 0) if np.issubdtype(np.asarray(mask).dtype, np.floating) else cut
         insts = analyze_mask(mask, cfg.threshold, cfg.min_area, cfg.split)
     gray = None
     if axis == "hough" and cfg.hough_source == "image":

@@ -177,6 +177,24 @@ def test_touching_tubers_in_binary_mask_give_two_grasps():
     assert res.labels().max() == 2
 
 
+def test_side_by_side_and_overlapping_tubers_split_by_depth_steps():
+    """Flank-to-flank contact has no neck in 2D; the depth step at the contact separates them."""
+    side = [spindle((0.46, 0.0), 0.22, 0.06, 0.0), spindle((0.46, 0.06), 0.22, 0.06, 0.0)]
+    top = spindle((0.58, 0.0), 0.2, 0.055, np.pi / 2, tilt=np.radians(10))
+    top.centres[:, 2] += 0.05                       # lies across the others' ends
+    tubers = side + [top]
+    rgb, depth, inst = render(CAM, tubers)
+    m = inst > 0
+    flat = detect(rgb, depth, CAM, m, config=DetectConfig(depth_cut_m=0))
+    assert len(flat.detections) < 3                 # 2D splitting alone merges them
+    res = detect(rgb, depth, CAM, m)
+    assert sorted(owner(inst, d) for d in res.detections) == [1, 2, 3]
+    for det in res.detections:
+        tb = tubers[owner(inst, det) - 1]
+        assert surface_distance(tb, det.point_base) < 1e-3
+        assert angle_deg(det.axis_base, tb.axis) < 3.0
+
+
 def test_instance_image_keeps_ids(scene):
     tubers, rgb, depth, inst = scene
     res = detect(rgb, depth, CAM, instances=inst, method="auto")
