@@ -172,7 +172,7 @@ class BASNet(nn.Module):
             maps.append(hx)
         sides = [conv(m) for conv, m in zip(self.side, maps)]  # db, d6, ..., d1 at their own scale
         refined = self.refine(sides[-1])  # the RRM runs at the finest decoder resolution
-        outs = [refined] + sides[::-1][:-1] + [sides[0]]  # refined, d1, ..., d6, db
+        outs = [refined] + sides[::-1]  # refined, d1, ..., d6, db
         return [upsample_to(o, size) for o in outs]
 
 
