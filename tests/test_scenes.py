@@ -262,6 +262,9 @@ def test_labelme_round_trip():
 
 
 def test_demo_scene_is_bundled_and_reachable():
+    from perception.scenes import DEMO_SCENE_DIR
+
+    assert DEMO_SCENE_DIR == DEMO
     files = [p for p in DEMO.rglob("*") if p.is_file()]
     assert sum(p.stat().st_size for p in files) <= 1.5 * 1024 * 1024
     (stem,) = list_stems(DEMO)

@@ -13,6 +13,8 @@ _LAZY = {
     "Scene": ("perception.scenes.generate", "Scene"),
     "SceneConfig": ("perception.scenes.generate", "SceneConfig"),
     "GENERATOR": ("perception.scenes.generate", "GENERATOR"),
+    "write_demo_scene": ("perception.scenes.generate", "write_demo_scene"),
+    "DEMO_SCENE_DIR": ("perception.scenes.io", "DEMO_SCENE_DIR"),
     "load_scene": ("perception.scenes.io", "load_scene"),
     "list_stems": ("perception.scenes.io", "list_stems"),
     "SceneData": ("perception.scenes.io", "SceneData"),

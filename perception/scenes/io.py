@@ -11,6 +11,9 @@ import numpy as np
 
 from sp_motion.errors import ImageError, InputError
 
+# The bundled demo scene (one stem, "00000"), same layout as a generated folder.
+DEMO_SCENE_DIR = Path(__file__).resolve().parents[1] / "assets" / "demo_scene"
+
 
 @dataclass
 class SceneData:

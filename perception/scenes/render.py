@@ -131,6 +131,8 @@ def build_spec(scene: SceneModel) -> mujoco.MjSpec:
     mat.texrepeat = [1, 1]
     mat.texuniform = False
     wb = spec.worldbody
+    # The soil is the plane z = 0 (the shared convention); its relief lives in the texture. A
+    # MuJoCo height field was tried: +50-200 ms per scene on Mesa for a barely visible change.
     wb.add_geom(name="soil", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[scene.bed_half, scene.bed_half, 0.01],
                 pos=[scene.bed_center[0], scene.bed_center[1], 0.0], material="soil", contype=0, conaffinity=0)
     d = np.asarray(light.direction, float)
