@@ -63,7 +63,8 @@ class PlanConfig:
     (toppra grid of the transfer; None = timing's default), ``line_gridpoints`` (grid of the
     short approach/lift/retreat lines: 25 costs 0.2 % of motion time against 60 and saves ~25 %
     of their timing; limits are verified densely either way), ``timing_safety``, ``dt``
-    (validation / export sampling, s).
+    (validation / export sampling, s). The timing always smooths the time law to the datasheet
+    jerk limits (validation checks jerk too).
     """
 
     approach_distance: float = 0.10
@@ -370,9 +371,7 @@ class PickPlanner:
         clock.add("cartesian", t)
 
         t = time.perf_counter()
-        for name, line in lines.items():
-            self._collision_free(line.q, name, near_grasp=True)
-        transfer = self._transfer(q_start, q_pre)
+        transfer = self._transfer(q_start, q_pre)  # straight legs: checked along their length
         clock.add("collision", t)
 
         from .timing import time_path
@@ -386,12 +385,20 @@ class PickPlanner:
                              gridpoints=c.line_gridpoints, safety=sf)
 
         open_w, grip_w = self._open_width(grasp), self._grip_width(grasp)
-        pieces = [("transfer", time_path(leg, lim, gridpoints=gp, safety=sf)) for leg in transfer]
-        pieces.append(("approach", timed_line(lines["approach"])))
+        pieces = [("transfer", time_path(leg, lim, gridpoints=gp, safety=sf))
+                  for leg in transfer]
+        timed = {name: timed_line(line) for name, line in lines.items()}
+        pieces.append(("approach", timed["approach"]))
         pieces.append(("grasp", hold(q_grasp, self._close_duration(open_w, grip_w))))
-        pieces += [(name, timed_line(lines[name])) for name in ("lift", "retreat") if name in lines]
+        pieces += [(name, timed[name]) for name in ("lift", "retreat") if name in timed]
         traj = Trajectory.from_pieces(pieces)
         clock.add("timing", t)
+
+        # the lines are followed along the timing spline between their waypoints: check that too
+        t = time.perf_counter()
+        for name, piece in timed.items():
+            self._collision_free(piece.sample_path(c.transfer_check_step), name, near_grasp=True)
+        clock.add("collision", t)
         seg = {s.name: s for s in traj.segments}
         events = [GripperEvent(0.0, "open", open_w), GripperEvent(seg["grasp"].t_start, "close", grip_w)]
         waypoints = {"transfer": np.vstack([transfer[0], *[leg[1:] for leg in transfer[1:]]]),
@@ -440,8 +447,12 @@ class PickPlanner:
                 clock.add("validation", t)
             except (UnreachableError, CartesianPathError, CollisionError, TimingError,
                     ValidationError) as exc:
-                # ValidationError would be a timing bug; the plan is dropped, never returned
-                outcome.status, outcome.reason = "failed", str(exc)
+                # ValidationError would be a timing bug; the plan is dropped, never returned.
+                # Report why the full (longest) approach failed; note the shorter tries.
+                if j == 0:
+                    outcome.status, outcome.reason = "failed", str(exc)
+                elif j == len(dists) - 1:
+                    outcome.reason += f" (and at shorter approaches down to {dist * 1e3:.0f} mm)"
                 continue
             outcome.approach_distance = dist
             return traj, events, poses, waypoints, report, dist
