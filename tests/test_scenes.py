@@ -27,7 +27,7 @@ SUBDIRS = ("rgb", "depth", "mask", "instance", "camera", "gt")
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     out = tmp_path_factory.mktemp("scenes_a")
-    stems = generate_dataset(out, 3, seed=11, labelme=True, meshes=True, progress=False)
+    stems = generate_dataset(out, 3, seed=11, labelme=True, meshes=True, progress=False, clean_depth=True)
     return out, stems
 
 
@@ -40,7 +40,7 @@ def test_same_seed_gives_identical_files_across_processes(dataset, tmp_path):
     b = tmp_path / "b"
     # The CLI in a fresh process must reproduce the API run byte for byte.
     res = subprocess.run([sys.executable, "-m", "sp_motion.cli", "scenes", "generate", "--n", "3", "--seed", "11",
-                          "--out", str(b), "--labelme", "--meshes", "--no-progress"],
+                          "--out", str(b), "--labelme", "--meshes", "--clean-depth", "--no-progress"],
                          capture_output=True, text=True, cwd=REPO, timeout=120)
     assert res.returncode == 0, res.stderr
     fa, fb = _files(a), _files(b)
@@ -125,7 +125,10 @@ def test_ground_truth_is_consistent_with_the_images(dataset):
             uv = K @ pc
             assert uv[:2] / uv[2] == pytest.approx([u, v], abs=2e-3)  # JSON keeps 1 um / 1e-4 px
             assert np.allclose(T[:3, :3] @ pc + T[:3, 3], t["point_base"], atol=2e-6)
-            # The noisy depth PNG agrees with the GT z around that pixel (within sensor noise).
+            # The noise-free depth at the rounded pixel is the GT z (up to mm rounding and the
+            # bilinear sub-pixel interpolation); the noisy PNG agrees within sensor noise.
+            if not t["centroid_outside"]:
+                assert abs(s.depth_clean_m[vr, ur] - pc[2]) < 0.002
             win = s.depth_m[vr - 2:vr + 3, ur - 2:ur + 3]
             win = win[win > 0]
             if len(win) and not t["centroid_outside"]:

@@ -18,6 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--start", type=int, default=0, help="index of the first scene (to split a run)")
     g.add_argument("--labelme", action="store_true", help="also write Labelme JSON polygons (labelme/)")
     g.add_argument("--meshes", action="store_true", help="also write tuber OBJ meshes in the base frame (mesh/)")
+    g.add_argument("--clean-depth", action="store_true", help="also write the noise-free depth (depth_clean/, mm)")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -36,6 +37,6 @@ def run(args: argparse.Namespace) -> int:
 
     stems = generate_dataset(args.out, args.n, seed=args.seed, width=args.width, height=args.height,
                              labelme=args.labelme, meshes=args.meshes, progress=not args.no_progress,
-                             start=args.start)
+                             start=args.start, clean_depth=args.clean_depth)
     print(f"wrote {len(stems)} scenes to {args.out}")
     return 0

@@ -497,7 +497,7 @@ def generate_scene(rng_or_seed=0, width: int | None = None, height: int | None =
     inst = out.instance
     mask = np.where(inst > 0, 255, 0).astype(np.uint8)
     camera = {"width": W, "height": H, **{k: round(v, 6) for k, v in K.items()}, "depth_scale": 0.001,
-              "distortion": [0.0, 0.0, 0.0, 0.0, 0.0], "T_base_camera": [_r(row, 9) for row in T_bc]}
+              "T_base_camera": [_r(row, 9) for row in T_bc]}  # ideal pinhole: no distortion key
 
     soil_gid = 0
     T_cb = np.linalg.inv(T_bc)
@@ -589,8 +589,10 @@ def generate_scene(rng_or_seed=0, width: int | None = None, height: int | None =
     return Scene(rgb, depth_noisy, out.depth_m, inst, mask, camera, gt, meshes)
 
 
-def write_scene(scene: Scene, out_dir: str | Path, stem: str, labelme: bool = False, meshes: bool = False) -> None:
-    """Write one scene in the shared folder layout (rgb/ depth/ mask/ instance/ camera/ gt/ ...)."""
+def write_scene(scene: Scene, out_dir: str | Path, stem: str, labelme: bool = False, meshes: bool = False,
+                clean_depth: bool = False) -> None:
+    """Write one scene in the shared folder layout (rgb/ depth/ mask/ instance/ camera/ gt/ and,
+    when asked, labelme/, mesh/STEM/tuber_K.obj, depth_clean/ = noise-free depth in mm)."""
     import yaml
 
     out = Path(out_dir)
@@ -599,6 +601,10 @@ def write_scene(scene: Scene, out_dir: str | Path, stem: str, labelme: bool = Fa
     _imwrite(out / "rgb" / f"{stem}.png", cv2.cvtColor(scene.rgb, cv2.COLOR_RGB2BGR))
     depth_mm = np.clip(np.round(scene.depth_m * 1000.0), 0, 65535).astype(np.uint16)
     _imwrite(out / "depth" / f"{stem}.png", depth_mm)
+    if clean_depth:
+        (out / "depth_clean").mkdir(exist_ok=True)
+        _imwrite(out / "depth_clean" / f"{stem}.png",
+                 np.clip(np.round(scene.depth_clean_m * 1000.0), 0, 65535).astype(np.uint16))
     _imwrite(out / "mask" / f"{stem}.png", scene.mask)
     _imwrite(out / "instance" / f"{stem}.png", scene.instance.astype(np.uint16))
     (out / "camera" / f"{stem}.yaml").write_text(yaml.safe_dump(scene.camera, sort_keys=False, default_flow_style=None))
@@ -637,7 +643,8 @@ def _imwrite(path: Path, img: np.ndarray) -> None:
 
 def generate_dataset(out_dir: str | Path, n: int, seed: int = 0, width: int | None = None,
                      height: int | None = None, labelme: bool = False, meshes: bool = False,
-                     progress: bool = True, config: SceneConfig | None = None, start: int = 0) -> list[str]:
+                     progress: bool = True, config: SceneConfig | None = None, start: int = 0,
+                     clean_depth: bool = False) -> list[str]:
     """Generate ``n`` scenes into ``out_dir`` (stems ``%05d`` of start..start+n-1); scene i uses
     seed [seed, i], so a scene does not depend on n or on how a run is split. Returns the stems."""
     if not isinstance(n, (int, np.integer)) or n < 1:
@@ -658,13 +665,13 @@ def generate_dataset(out_dir: str | Path, n: int, seed: int = 0, width: int | No
     for i in it:
         stem = f"{i:05d}"
         scene = generate_scene((seed, i), config=cfg)
-        write_scene(scene, out, stem, labelme=labelme, meshes=meshes)
+        write_scene(scene, out, stem, labelme=labelme, meshes=meshes, clean_depth=clean_depth)
         for t in scene.gt["tubers"]:
             classes[t["shape_class"]] = classes.get(t["shape_class"], 0) + 1
         stems.append(stem)
     settings = {k: (dataclasses.asdict(v) if dataclasses.is_dataclass(v) else v) for k, v in cfg.__dict__.items()}
     index = {"generator": GENERATOR, "seed": seed, "n": n, "start": start, "width": cfg.width, "height": cfg.height,
-             "labelme": labelme, "meshes": meshes, "stems": stems, "shape_classes": dict(sorted(classes.items())),
+             "labelme": labelme, "meshes": meshes, "clean_depth": clean_depth, "stems": stems, "shape_classes": dict(sorted(classes.items())),
              "config": settings}
     (out / "index.json").write_text(json.dumps(index, indent=1) + "\n")
     return stems

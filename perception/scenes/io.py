@@ -27,6 +27,7 @@ class SceneData:
     camera: dict  # camera YAML content (width, height, fx, fy, cx, cy, depth_scale, T_base_camera, ...)
     gt: dict = field(default_factory=dict)
     camera_path: Path | None = None
+    depth_clean_m: np.ndarray | None = None  # noise-free depth, when depth_clean/ was written
 
     @property
     def T_base_camera(self) -> np.ndarray:
@@ -53,7 +54,10 @@ def _read(path: Path, flags: int) -> np.ndarray:
 
 
 def load_scene(directory: str | Path, stem: str) -> SceneData:
-    """Load ``DIR/{rgb,depth,mask,instance,camera,gt}/STEM.*`` (gt optional, e.g. for real data)."""
+    """Load ``DIR/{rgb,depth,mask,instance,camera,gt}/STEM.*``.
+
+    gt/ and depth_clean/ are optional; so are instance/ (then connected components of the mask)
+    and mask/ (then instance > 0), e.g. for real recordings annotated with Labelme."""
     import yaml
 
     d = Path(directory)
@@ -89,7 +93,11 @@ def load_scene(directory: str | Path, stem: str) -> SceneData:
             raise ImageError(f"{name} {stem}.png is {img.shape[1]}x{img.shape[0]} but rgb is {rgb.shape[1]}x{rgb.shape[0]}")
     gt_path = d / "gt" / f"{stem}.json"
     gt = json.loads(gt_path.read_text()) if gt_path.is_file() else {}
-    return SceneData(stem, rgb, depth, mask, inst, camera, gt, cam_path)
+    clean_path = d / "depth_clean" / f"{stem}.png"
+    clean = None
+    if clean_path.is_file():
+        clean = _read(clean_path, cv2.IMREAD_UNCHANGED).astype(np.float32) * float(camera.get("depth_scale", 0.001))
+    return SceneData(stem, rgb, depth, mask, inst, camera, gt, cam_path, clean)
 
 
 def list_stems(directory: str | Path) -> list[str]:
