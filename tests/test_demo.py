@@ -36,6 +36,22 @@ def test_demo_report(demo):
                  "time per stage:", "open the 3D replay: file://"):
         assert line in stdout, f"missing {line!r} in the report:\n{stdout}"
     assert str((out / "plan.html").resolve().as_uri()) in stdout
+    # The demo says which segmentation it used: the shipped model once there is one.
+    from perception.segment import SHIPPED_CHECKPOINT
+
+    expected = "segmentation: model (" if SHIPPED_CHECKPOINT.is_file() else "ground-truth mask (no shipped model)"
+    assert expected in stdout
+
+
+@pytest.mark.slow
+def test_demo_segmentation_model_flag(tmp_path):
+    from perception.segment import SHIPPED_CHECKPOINT
+
+    r = _run("--out", str(tmp_path), "--segmentation", "model", "--no-html", "--no-plots")
+    if SHIPPED_CHECKPOINT.is_file():
+        assert r.returncode == 0 and "segmentation: model (" in r.stdout, r.stderr
+    else:  # asked for the model explicitly: a clear error, no silent fallback
+        assert r.returncode == 1 and r.stderr.startswith("error: --segmentation model: no shipped checkpoint")
 
 
 @pytest.mark.slow
@@ -110,7 +126,10 @@ def test_demo_executes_on_franky_sim(tmp_path):
     sim = FrankySim().start()
     try:
         r = _run("--out", str(tmp_path), "--geometry", "collision", "--no-html", "--no-plots",
-                 "--execute", "--robot-ip", sim.host, "--no-require-grasp")
+                 "--execute", "--robot-ip", sim.host, "--no-require-grasp",
+                 # The simulated 1 kHz loop stalls for tens of ms on a busy 2-core machine (see
+                 # test_drivers_franka_sim.py); the watchdog itself is the driver's to test.
+                 "--watchdog-timeout", "1.0", "--max-tracking-error", "0.4")
     finally:
         sim.stop()
     assert r.returncode == 0, r.stderr[-3000:]

@@ -43,6 +43,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot-ip", default=None, help="robot (or franky-sim) address for --execute")
     p.add_argument("--no-require-grasp", action="store_true",
                    help="with --execute: go on when the gripper closes on nothing (an empty simulator)")
+    p.add_argument("--watchdog-timeout", type=float, default=None, metavar="S",
+                   help="with --execute: stop when no robot state arrives for this long (s; the driver's "
+                        "default suits a real arm, a simulator on a busy machine may need ~1 s)")
+    p.add_argument("--max-tracking-error", type=float, default=None, metavar="RAD",
+                   help="with --execute: abort above this |q - q_d| (rad; driver default)")
 
 
 class _Stages:
@@ -195,6 +200,11 @@ def run(args: argparse.Namespace) -> int:
 def _execute(args, plan) -> None:
     from ..drivers import execute_plan
 
+    overrides = {"require_grasp": not args.no_require_grasp}
+    if args.watchdog_timeout is not None:
+        if not args.watchdog_timeout > 0:
+            raise InputError(f"--watchdog-timeout must be positive, got {args.watchdog_timeout}")
+        overrides["watchdog_timeout"] = args.watchdog_timeout
     report = execute_plan(plan, args.robot_ip, log_path=Path(args.out) / "execution_log.csv",
-                          require_grasp=not args.no_require_grasp)
+                          max_tracking_error=args.max_tracking_error, **overrides)
     print(f"executed on {args.robot_ip}:\n{report.summary()}")
