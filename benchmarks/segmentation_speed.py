@@ -11,6 +11,7 @@ MACs are counted with ``torch.utils.flop_counter.FlopCounterMode`` (MACs = FLOPs
 matmuls, elementwise ops not counted). CPU timing: batch 1, eval, no_grad,
 ``torch.set_num_threads(--threads)``, ``--repeats`` timed forwards after warm-up, reported as
 the best (max fps, least disturbed by other processes) and the median frame rate, plus the
+median process CPU time per frame (all threads; what a frame costs, whatever the sharing) and the
 best frame rate with 1 thread; Conv+BN pairs are folded first (``fuse_for_inference``, the
 deployment path; ``--no-fuse`` to time the training graph). CPU timings
 of configs above ``--cpu-max-gmacs`` are skipped (they take minutes on 2 cores). CUDA (when
@@ -86,18 +87,23 @@ def build_like(model: torch.nn.Module, device: str) -> torch.nn.Module:
 
 
 def time_forward(model: torch.nn.Module, x: torch.Tensor, repeats: int, warmup: int,
-                 sync=lambda: None) -> list[float]:
-    """Seconds per forward for ``repeats`` timed calls after ``warmup`` untimed ones."""
+                 sync=lambda: None, cpu_times: list[float] | None = None) -> list[float]:
+    """Wall seconds per forward for ``repeats`` timed calls after ``warmup`` untimed ones.
+
+    ``cpu_times``, if given, receives this process's CPU seconds (all threads) per call.
+    """
     times = []
     with torch.no_grad():
         for _ in range(warmup):
             model(x)
         sync()
         for _ in range(repeats):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             model(x)
             sync()
             times.append(time.perf_counter() - t0)
+            if cpu_times is not None:
+                cpu_times.append(time.process_time() - c0)
     return times
 
 
@@ -159,7 +165,8 @@ def main(argv: list[str] | None = None) -> int:
           f"BN folded: {not args.no_fuse}; fps = best / median")
     cols = ["model", "width", "params M", "size"] + ["GMACs"]
     if use_cpu:
-        cols += [f"CPU fps best ({args.threads} thr)", "CPU fps median", "CPU fps best (1 thr)"]
+        cols += [f"CPU fps best ({args.threads} thr)", "CPU fps median", "CPU ms/frame",
+                 "CPU fps best (1 thr)"]
     if use_cuda:
         cols += ["CUDA fp32 fps", "CUDA bf16 fps"]
     print("| " + " | ".join(cols) + " |")
@@ -175,8 +182,10 @@ def main(argv: list[str] | None = None) -> int:
             if use_cpu:
                 if row["macs"] / 1e9 <= args.cpu_max_gmacs:
                     timed = model if args.no_fuse else fuse_for_inference(model)
+                    cpu_s: list[float] = []
                     row["cpu_fps_best"], row["cpu_fps_median"] = fps_pair(
-                        time_forward(timed, x, args.repeats, args.warmup))
+                        time_forward(timed, x, args.repeats, args.warmup, cpu_times=cpu_s))
+                    row["cpu_ms_per_frame"] = 1e3 * statistics.median(cpu_s)
                     torch.set_num_threads(1)
                     row["cpu1_fps_best"] = fps_pair(
                         time_forward(timed, x, max(3, args.repeats // 2), 1))[0]
@@ -184,6 +193,7 @@ def main(argv: list[str] | None = None) -> int:
                     del timed
                 else:
                     row["cpu_fps_best"] = row["cpu_fps_median"] = row["cpu1_fps_best"] = None
+                    row["cpu_ms_per_frame"] = None
             if use_cuda:
                 row["cuda_fp32_fps"], row["cuda_bf16_fps"] = accelerator_fps(
                     model, x, "cuda", 5 * args.repeats, fuse=not args.no_fuse)
@@ -193,6 +203,7 @@ def main(argv: list[str] | None = None) -> int:
             if use_cpu:
                 cells += ["skipped" if row["cpu_fps_best"] is None else f"{row['cpu_fps_best']:.1f}",
                           "" if row["cpu_fps_median"] is None else f"{row['cpu_fps_median']:.1f}",
+                          "" if row["cpu_ms_per_frame"] is None else f"{row['cpu_ms_per_frame']:.0f}",
                           "" if row["cpu1_fps_best"] is None else f"{row['cpu1_fps_best']:.1f}"]
             if use_cuda:
                 cells += [f"{row['cuda_fp32_fps']:.1f}", f"{row['cuda_bf16_fps']:.1f}"]
