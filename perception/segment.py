@@ -45,7 +45,8 @@ def load_model(path: str | Path | None = None, expected: str | None = None, devi
     with _lock:
         model = _cache.get(key)
         if model is None:
-            model = load_checkpoint(path, expected=expected, map_location="cpu")
+            model, meta = load_checkpoint(path, expected_model=expected, map_location="cpu")
+            model.checkpoint_meta = meta  # input size and training record travel with the model
             model.eval()
             _cache[key] = model
     if device is not None:

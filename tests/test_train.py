@@ -53,8 +53,9 @@ def test_resume_continues_like_an_uninterrupted_run(scenes, tmp_path):
     resumed = resumed_tr.fit(resume=True)
     assert [h["epoch"] for h in resumed] == [1, 2]
     assert resumed[1]["loss"] == pytest.approx(full[1]["loss"], rel=1e-4)
-    a = load_checkpoint(tmp_path / "full" / "last.pt", expected="specnet")
-    b = load_checkpoint(tmp_path / "part" / "last.pt", expected="specnet")
+    a, _ = load_checkpoint(tmp_path / "full" / "last.pt", expected_model="specnet")
+    b, meta = load_checkpoint(tmp_path / "part" / "last.pt", expected_model="specnet")
+    assert meta["epoch"] == 2 and meta["input_size"] == 64
     for (k, va), vb in zip(a.state_dict().items(), b.state_dict().values()):
         assert torch.allclose(va.float(), vb.float(), atol=1e-4), k
 
@@ -76,3 +77,18 @@ def test_schedules():
     assert t.lr_at(0) == pytest.approx(tr_cfg.lr) and t.lr_at(10) == pytest.approx(tr_cfg.lr * 0.01)
     assert t.temperature_at(0) == 30 and t.temperature_at(5) == pytest.approx(15.5) and t.temperature_at(20) == 1
     assert np.all(np.diff([t.lr_at(e) for e in range(11)]) < 0)
+
+
+def test_precise_bn_matches_the_batch_statistics(scenes):
+    from perception import models
+    from perception.segmentation.train import recalibrate_batchnorm
+
+    torch.manual_seed(0)
+    net = models.create("basnet", width=0.05).eval()
+    assert recalibrate_batchnorm(net, scenes[:4], size=32, batch_size=4) > 0
+    # one batch of 4 images: the stem BN's running mean is exactly that batch's channel mean
+    x = torch.stack([D.SaliencyDataset(scenes[:4], size=32, train=False)[i][0] for i in range(4)])
+    with torch.no_grad():
+        pre = net.stem[0](x)
+    assert torch.allclose(net.stem[1].running_mean, pre.mean(dim=(0, 2, 3)), atol=1e-5)
+    assert not net.training and net.stem[1].momentum == 0.1

@@ -28,7 +28,7 @@ def add_arguments(p) -> None:
     p.add_argument("--temp-epochs", type=int, default=10, help="epochs to anneal dynamic-conv temperature 30 -> 1")
     p.add_argument("--threads", type=int, default=2, help="CPU threads (torch.set_num_threads)")
     p.add_argument("--device", default=None, help="cpu / cuda (default: cuda when available)")
-    p.add_argument("--time-limit", type=float, default=None, help="stop after the epoch that passes this many minutes")
+    p.add_argument("--time-limit", type=float, default=None, help="wall-clock budget in minutes: no epoch is started that would end after it")
     p.add_argument("--no-progress", action="store_true")
 
 

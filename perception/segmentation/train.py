@@ -57,7 +57,7 @@ class TrainConfig:
     temp_epochs: int = 10
     threads: int = 2
     amp: bool = True  # used on CUDA only
-    time_limit_s: float | None = None  # stop after the epoch that crosses this wall time
+    time_limit_s: float | None = None  # stop when the next epoch would end past this (wall s)
 
     @property
     def infer_size(self) -> int:
@@ -177,7 +177,7 @@ class Trainer:
             raise CheckpointError(f"{state_path}: unreadable training state ({exc})") from None
         if state["config"]["model"] != self.cfg.model:
             raise CheckpointError(f"{state_path}: run was for model {state['config']['model']!r}, not {self.cfg.model!r}")
-        loaded = load_checkpoint(self.out / "last.pt", expected=self.cfg.model, map_location=self.device)
+        loaded, _ = load_checkpoint(self.out / "last.pt", expected_model=self.cfg.model, map_location=self.device)
         self.model.load_state_dict(loaded.state_dict())
         self.opt.load_state_dict(state["optimizer"])
         self.scaler.load_state_dict(state["scaler"])
@@ -259,7 +259,8 @@ class Trainer:
                 if scores:
                     msg += f"  val maxF {scores['maxF']:.4f} MAE {scores['MAE']:.4f} S {scores['S']:.4f}"
                 print(msg, flush=True)
-            if self.cfg.time_limit_s and time.time() - t0 > self.cfg.time_limit_s:
+            # stop when another epoch like this one would end past the limit
+            if self.cfg.time_limit_s and time.time() - t0 + row["epoch_s"] > self.cfg.time_limit_s:
                 break
         plot_history(self.history, self.out / "curves.png")
         return self.history
@@ -294,3 +295,34 @@ def plot_history(history: list[dict], path: str | Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+@torch.no_grad()
+def recalibrate_batchnorm(model, samples: list[D.Sample], size: int, batch_size: int = 8, device=None) -> int:
+    """Re-estimate every BatchNorm's running mean/var on full images resized to ``size``².
+
+    Running statistics collected during training lag behind the weights (momentum 0.1, random
+    crops); recomputing them as exact averages over the inference-time input distribution
+    ("precise BN") often fixes eval-mode drift. Returns the number of BN layers updated.
+    """
+    bns = [m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    if not bns or not samples:
+        return 0
+    device = device or next(model.parameters()).device
+    saved = [(m.momentum, m.training) for m in bns]
+    ds = D.SaliencyDataset(samples, size=size, train=False, cache=False)
+    was_training = model.training
+    model.eval()
+    for m in bns:
+        m.reset_running_stats()
+        m.momentum = None  # cumulative average
+        m.train()
+    try:
+        for x, _ in DataLoader(ds, batch_size=batch_size, shuffle=False):
+            model(x.to(device))
+    finally:
+        for m, (mom, tr) in zip(bns, saved):
+            m.momentum = mom
+            m.train(tr)
+        model.train(was_training)
+    return len(bns)
