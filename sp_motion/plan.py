@@ -5,7 +5,7 @@ Stages (each a module of its own):
   targets    grasp -> candidate TCP poses (nominal + 180° flip, optional tilt/yaw offsets)
   ik         pre-grasp IK per candidate (placo QP, several seeds); rank by joint-space cost
   cartesian  approach (pre-grasp -> grasp) and lift (grasp -> +z) as straight TCP lines
-  collision  self / ground (/ scene) checks on every waypoint and the transfer
+  collision  self / ground (/ scene) checks along the transfer and the timed lines
   timing     toppra per segment, rest-to-rest: transfer, approach, grasp (hold), lift, retreat
   validate   1 kHz check of limits and consistency; a failing plan is never returned
 
@@ -34,8 +34,8 @@ from .errors import (CartesianPathError, CollisionError, InputError, NoFeasibleC
 from .grasp import Grasp
 from .ik import IKSolver, seeds_for, validate_start
 from .robot import Robot, load_robot
-from .targets import (APPROACH_MODES, GraspCandidate, PickPoses, approach_distances,
-                      grasp_candidates, pick_poses)
+from .targets import (APPROACH_MODES, GraspCandidate, approach_distances, grasp_candidates,
+                      pick_poses)
 
 
 @dataclass
