@@ -37,6 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from perception.camera import Camera  # noqa: E402
 from perception.detect import DetectConfig, detect  # noqa: E402
+from perception.geometry import SplitConfig  # noqa: E402
 
 
 def load(scene_dir: Path, stem: str):
@@ -65,13 +66,14 @@ def evaluate(scene_dir: Path, stems: list[str], masks: str = "instance", method:
         else:
             res = detect(rgb, depth, cam, mask, method=method, axis=axis, config=config)
         # Match each detection to the GT tuber owning most of its pixels.
-        owner = {}
+        owner, claims = {}, defaultdict(int)
         for d in res.detections + res.rejected:
             x, y, w, h = d.instance.bbox
             ids = inst[y:y + h, x:x + w][d.instance.roi_raw > 0]
             ids = ids[ids > 0]
             if ids.size:
                 k = int(np.bincount(ids).argmax())
+                claims[k] += 1
                 if k not in owner or d.instance.area_px > owner[k].instance.area_px:
                     owner[k] = d
         for t in gt["tubers"]:
@@ -83,6 +85,7 @@ def evaluate(scene_dir: Path, stems: list[str], masks: str = "instance", method:
                    "elongated": t["length_m"] >= 1.2 * t["width_m"],
                    "fully_visible": bool(t["fully_visible"]), "centroid_outside": bool(t["centroid_outside"]),
                    "detected": d is not None and d.reason is None,
+                   "extra_pieces": max(claims.get(t["id"], 0) - 1, 0),
                    "reason": None if d is None else d.reason}
             if rec["detected"]:
                 use_nearest = d.method == "nearest-contour" and t.get("point_nearest_camera") is not None
@@ -113,6 +116,7 @@ def summarize(records: list[dict], key) -> list[dict]:
         fv = [r for r in det if r["fully_visible"]]
         ae = [r["axis_err_deg"] for r in fv if r["elongated"]]
         rows.append({"group": str(name), "n": len(rs), "detected": len(det),
+                     "split": sum(r["extra_pieces"] for r in rs),
                      "point_med": float(np.median(pe)) if pe else float("nan"),
                      "point_p90": float(np.percentile(pe, 90)) if pe else float("nan"),
                      "n_fv": len(fv), "n_axis": len(ae),
@@ -126,10 +130,10 @@ def summarize(records: list[dict], key) -> list[dict]:
 
 def print_table(title: str, rows: list[dict]) -> None:
     print(f"\n{title}")
-    print(f"{'group':<14}{'n':>5}{'det':>5}{'pt med mm':>11}{'pt p90':>8}{'n fv':>6}{'n ax':>6}{'axis med°':>10}"
+    print(f"{'group':<14}{'n':>5}{'det':>5}{'+pcs':>5}{'pt med mm':>11}{'pt p90':>8}{'n fv':>6}{'n ax':>6}{'axis med°':>10}"
           f"{'axis p90':>9}{'|dL| mm':>9}{'|dW| mm':>9}{'class ok':>9}")
     for r in rows:
-        print(f"{r['group']:<14}{r['n']:>5}{r['detected']:>5}{r['point_med']:>11.2f}{r['point_p90']:>8.2f}"
+        print(f"{r['group']:<14}{r['n']:>5}{r['detected']:>5}{r['split']:>5}{r['point_med']:>11.2f}{r['point_p90']:>8.2f}"
               f"{r['n_fv']:>6}{r['n_axis']:>6}{r['axis_med']:>10.2f}{r['axis_p90']:>9.2f}{r['len_med']:>9.1f}"
               f"{r['wid_med']:>9.1f}{100 * r['class_acc']:>8.1f}%")
 
@@ -155,6 +159,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--method", default="centroid", choices=("centroid", "nearest-contour", "auto"))
     ap.add_argument("--axis", default="pca", choices=("pca", "hough"))
     ap.add_argument("--axis3d", default="auto", choices=("auto", "centreline", "pca", "endpoints"))
+    ap.add_argument("--no-split2d", action="store_true", help="disable the 2D (distance transform) split")
+    ap.add_argument("--depth-cut", type=float, default=0.008, help="DetectConfig.depth_cut_m (0 = off)")
     ap.add_argument("--json", type=Path, help="also write the per-tuber records here")
     args = ap.parse_args(argv)
     if args.scenes is None and not args.generate:
@@ -171,13 +177,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"generated {args.generate} scenes (seed {args.seed}) in {time.perf_counter() - t0:.0f} s")
     stems = json.loads((args.scenes / "index.json").read_text())["stems"]
     t0 = time.perf_counter()
-    recs = evaluate(args.scenes, stems, args.masks, args.method, args.axis, DetectConfig(axis3d=args.axis3d))
+    cfg = DetectConfig(axis3d=args.axis3d, depth_cut_m=args.depth_cut,
+                       split=SplitConfig(enabled=not args.no_split2d))
+    recs = evaluate(args.scenes, stems, args.masks, args.method, args.axis, cfg)
     dt = time.perf_counter() - t0
     print(f"machine: {machine()}")
     print(f"{len(stems)} scenes from {args.scenes}, masks={args.masks}, method={args.method}, axis={args.axis}, "
-          f"axis3d={args.axis3d}; "
+          f"axis3d={args.axis3d}, depth_cut={args.depth_cut}, split2d={not args.no_split2d}; "
           f"detect {1e3 * dt / len(stems):.1f} ms/scene")
-    print("columns: n GT tubers with a visible pixel, det detected, pt 3D grasp-point error, n fv fully visible,\n"
+    print("columns: n GT tubers with a visible pixel, det detected, +pcs extra pieces (a tuber split in several),\n"
+          "pt 3D grasp-point error, n fv fully visible, "
           "n ax fully visible and elongated (axis error), |dL| |dW| median abs length/width error (fv), class ok (fv)")
     print_table("per shape class (GT class)", summarize(recs, lambda r: r["class"]))
     print_table("per soil type", summarize(recs, lambda r: r["soil"]))

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
 from sp_motion.errors import CheckpointError, ImageError, InputError
@@ -51,7 +52,9 @@ class DetectConfig:
     border_penalty: score factor for tubers cut by the image border (their length is unknown,
         their class is reported "unclassified").
     depth_cut_m: depth step (m) between neighbouring pixels that separates touching or
-        overlapping tubers in a binary mask (0 = 2D splitting only); not used for label images.
+        overlapping tubers in a binary mask (0 = off); not used for label images.
+    split: the 2D split of touching tubers (distance-transform necks), for components the
+        depth cut left whole (tip-to-tip contacts at one height have no depth step).
     """
 
     threshold: float = 0.5
@@ -288,11 +291,16 @@ def detect(rgb: np.ndarray, depth: np.ndarray, camera: Camera, mask: np.ndarray 
     else:
         if mask is None:
             mask = _segment(rgb)
+        keep_whole = None
         if cfg.depth_cut_m > 0:
-            cut = cut_at_depth_steps(binarize(mask, cfg.threshold), depth_m, cfg.depth_cut_m)
+            binary = binarize(mask, cfg.threshold)
+            cut = cut_at_depth_steps(binary, depth_m, cfg.depth_cut_m)
+            # Pieces the depth already separated are not split again in 2D: the cut leaves a
+            # notch in their outline that would look like a neck.
+            keep_whole = cv2.dilate(binary - cut, np.ones((3, 3), np.uint8)) > 0
             # keep a probability mask's confidences, zeroed on the cuts
             mask = np.where(cut > 0, mask, 0) if np.issubdtype(np.asarray(mask).dtype, np.floating) else cut
-        insts = analyze_mask(mask, cfg.threshold, cfg.min_area, cfg.split)
+        insts = analyze_mask(mask, cfg.threshold, cfg.min_area, cfg.split, keep_whole)
     gray = None
     if axis == "hough" and cfg.hough_source == "image":
         gray = (rgb.astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32)).astype(np.uint8)

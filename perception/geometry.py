@@ -198,11 +198,11 @@ def _inscribed_disc(filled: np.ndarray, contours: list[np.ndarray]) -> tuple[flo
 
 
 def analyze_mask(mask: np.ndarray, threshold: float = 0.5, min_area: int = 200,
-                 split: SplitConfig | None = None) -> list[Instance2D]:
+                 split: SplitConfig | None = None, keep_whole: np.ndarray | None = None) -> list[Instance2D]:
     """Binary/probability mask → instances (ids 1..n), touching tubers split where possible.
 
     Components come from external contours (holes ignored); tiny blobs (< ``min_area`` px)
-    are dropped.
+    are dropped. Components touching a pixel of ``keep_whole`` (bool H×W) are not split.
     """
     split = split or SplitConfig()
     binary = binarize(mask, threshold)
@@ -224,7 +224,8 @@ def analyze_mask(mask: np.ndarray, threshold: float = 0.5, min_area: int = 200,
         raw_roi = binary[y:y + h, x:x + w] & comp[1:-1, 1:-1]
         parts = None
         # Convex blobs are single tubers; only notched ones (bent, or touching) are swept.
-        if split.enabled and _max_concavity(cnt) >= split.min_notch_px:
+        whole = keep_whole is not None and bool(keep_whole[y:y + h, x:x + w][raw_roi > 0].any())
+        if split.enabled and not whole and _max_concavity(cnt) >= split.min_notch_px:
             parts = _split_component(comp, split)
         if parts is None:
             pieces = [(raw_roi, (x, y, w, h))]
