@@ -287,3 +287,25 @@ def test_cli_rejects_bad_input(tmp_path):
         assert res.returncode == 1
         lines = res.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("error:") and needle in lines[0]
+
+
+def test_soil_relief_is_lit_from_the_sun_side_for_every_bank_orientation(monkeypatch):
+    from perception.scenes import textures
+
+    n = 65
+    yy, xx = np.mgrid[0:n, 0:n].astype(np.float32)
+    gy, gx = np.gradient(3 * np.exp(-((xx - 32) ** 2 + (yy - 32) ** 2) / 50))  # one bump
+
+    class Bump:
+        inv_norm = 1 / np.sqrt(gx**2 + gy**2 + 1)
+        tone, moist = np.ones((n, n), np.float32), np.zeros((n, n), np.float32)
+        grains, specks, noise = np.zeros((n, n), np.float32), np.ones((n, n), np.float32), np.zeros((n, n, 3))
+
+    Bump.gx, Bump.gy = gx, gy
+    monkeypatch.setattr(textures, "_BANK", {("red", j, n): Bump() for j in range(textures.BANK_SIZE)})
+    for seed in range(8):  # covers the 4 rotations x 2 flips of the cached layer
+        # Texture columns run along +x, rows along -y: a sun towards +x lights column 36 more.
+        lum = textures.soil_texture(np.random.default_rng(seed), "red", n, (-1.0, 0.0, -1.0))[0].sum(2).astype(float)
+        assert lum[32, 36] > lum[32, 28] + 20 and abs(lum[28, 32] - lum[36, 32]) < 3
+        lum = textures.soil_texture(np.random.default_rng(seed), "red", n, (0.0, -1.0, -1.0))[0].sum(2).astype(float)
+        assert lum[28, 32] > lum[36, 32] + 20 and abs(lum[32, 36] - lum[32, 28]) < 3

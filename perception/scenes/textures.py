@@ -127,10 +127,17 @@ def soil_texture(rng: np.random.Generator, kind: str, size: int = 768,
     # Brightness varies (moisture, exposure); the hue only a little.
     colour = np.array(base) * rng.uniform(0.82, 1.1) + rng.normal(0, 1, 3) * np.array(jitter)
     colour = np.clip(colour, 0, 1).astype(np.float32)
-    ld = -np.asarray(light_dir, np.float32)
+    ld = -np.asarray(light_dir, np.float32)  # towards the sun
     ld /= np.linalg.norm(ld)
-    # Texture rows run along -y of the plane, columns along +x (MuJoCo plane texture mapping).
-    lam = (-b.gx * ld[0] + b.gy * ld[1] + ld[2]) * b.inv_norm
+    # Texture columns run along +x of the plane, rows along -y (MuJoCo's plane mapping). The
+    # layers are rotated / flipped below, so express the sun in the unrotated layer's axes.
+    lc, lr = float(ld[0]), float(-ld[1])
+    if flip:
+        lc = -lc
+    for _ in range(k_rot):  # undo np.rot90: new (row, col) <- old (col, W - 1 - row)
+        lc, lr = -lr, lc
+    # Lambert with the relief normal (-d/dcol, -d/drow, 1) / norm.
+    lam = (-b.gx * lc - b.gy * lr + ld[2]) * b.inv_norm
     shade = 0.65 + 0.35 * np.clip(lam / max(float(ld[2]), 0.45), 0.0, 1.4)
     moist = 0.25 * np.clip(b.moist + rng.uniform(-0.4, 0.2), 0, 1)
     lum = (b.tone - moist) * shade
