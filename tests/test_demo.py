@@ -123,9 +123,16 @@ def test_demo_executes_on_franky_sim(tmp_path):
 
     from sp_motion.export import read_plan_json
 
+    from sp_motion import PlanConfig
+
+    # Half the datasheet speed: the driver's per-command limit guard estimates acceleration over
+    # the robot's elapsed time, which a stalled simulator makes coarse; leave it headroom.
+    config = tmp_path / "slow.yaml"
+    PlanConfig(velocity_scaling=0.5, acceleration_scaling=0.5).to_yaml(config)
     sim = FrankySim().start()
     try:
         r = _run("--out", str(tmp_path), "--geometry", "collision", "--no-html", "--no-plots",
+                 "--config", str(config),
                  "--execute", "--robot-ip", sim.host, "--no-require-grasp",
                  # The simulated 1 kHz loop stalls for tens of ms on a busy 2-core machine (see
                  # test_drivers_franka_sim.py); the watchdog itself is the driver's to test.
