@@ -38,6 +38,10 @@ from .targets import (APPROACH_MODES, GraspCandidate, approach_distances, grasp_
                       pick_poses)
 
 
+#: Every plan is validated at (at least) 1 kHz, whatever the export sampling.
+VALIDATION_DT = 1e-3
+
+
 @dataclass
 class PlanConfig:
     """Tunable parameters of :func:`plan_pick` (SI units; angles in degrees for readability).
@@ -63,8 +67,8 @@ class PlanConfig:
     (toppra grid of the transfer; None = timing's default), ``line_gridpoints`` (grid of the
     short approach/lift/retreat lines: 25 costs 0.2 % of motion time against 60 and saves ~25 %
     of their timing; limits are verified densely either way), ``timing_safety``, ``dt``
-    (validation / export sampling, s). The timing always smooths the time law to the datasheet
-    jerk limits (validation checks jerk too).
+    (export sampling, s; validation always samples at ≥ 1 kHz). The timing always smooths the
+    time law to the datasheet jerk limits (validation checks jerk too).
     """
 
     approach_distance: float = 0.10
@@ -443,7 +447,7 @@ class PickPlanner:
                     clock.add("ik", t)
                 traj, events, poses, waypoints = self._complete(grasp, cand, dist, q_pre, q_start, clock)
                 t = time.perf_counter()
-                report = validate_trajectory(traj, self.robot.limits, dt=c.dt)
+                report = validate_trajectory(traj, self.robot.limits, dt=min(c.dt, VALIDATION_DT))
                 clock.add("validation", t)
             except (UnreachableError, CartesianPathError, CollisionError, TimingError,
                     ValidationError) as exc:
