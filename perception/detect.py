@@ -176,6 +176,54 @@ def _grasp_pixel(inst: Instance2D, method: str, centroid: str) -> tuple[np.ndarr
     return c.astype(float), "centroid"
 
 
+def _axis_2d(inst: Instance2D, axis: str, gray: np.ndarray | None, cfg: DetectConfig) -> tuple[np.ndarray, str]:
+    """Image axis (du, dv) and how it was found ("pca", "hough", "pca (no Hough line)")."""
+    if axis == "hough":
+        h = hough_axis(inst, gray if cfg.hough_source == "image" else None)
+        return (h, "hough") if h is not None else (inst.axis, "pca (no Hough line)")
+    return inst.axis, "pca"
+
+
+def _axis_3d(det: Detection, depth_m: np.ndarray, camera: Camera, z: float, half_len_px: float,
+             gate_m: float, cfg: DetectConfig) -> np.ndarray:
+    """Camera-frame unit axis, signed to agree with the image axis."""
+    inst, pixel, a2 = det.instance, det.pixel, det.axis_px
+    how = cfg.axis3d
+    if how == "auto":
+        how = "centreline" if inst.length_px >= 1.2 * inst.width_px else "pca"
+    a3 = None
+    if det.axis_method == "pca" and how == "pca":
+        a3 = pca_axis_3d(instance_points(depth_m, camera, inst, cfg.erode_px), gate_m=gate_m)
+    elif det.axis_method == "pca" and how == "centreline":
+        a3 = centreline_axis_3d(depth_m, camera, inst, a2)
+    if a3 is None:  # Hough direction, "endpoints", or too little depth for a fit
+        a3 = endpoint_axis_3d(depth_m, camera, inst, pixel, a2, half_len_px, z)
+    ref = camera.deproject(pixel + a2, z) - det.point_camera
+    return -a3 if a3 @ ref < 0 else a3
+
+
+def _sizes(det: Detection, depth_m: np.ndarray, camera: Camera, z: float, cfg: DetectConfig) -> tuple[float, float]:
+    """Set width_m (W), grasp_width_m (AB); return (length in a plane ∥ image, half length px).
+
+    Round cross-section model: the silhouette lies half a width below the top surface. W is
+    measured at the widest place with the depth seen there (the grasp pixel may be on the
+    outline, where the surface already falls away).
+    """
+    inst, pixel, a2 = det.instance, det.pixel, det.axis_px
+    perp = np.array([-a2[1], a2[0]])
+    z_w = window_depth(depth_m, inst, inst.widest, cfg.window_half, cfg.min_valid_depth,
+                       cfg.max_window_half)[0]
+    z_w = z_w if np.isfinite(z_w) else z
+    half_w = inst.width_px / 2
+    det.width_m = metric_width(camera, inst.widest - half_w * perp, inst.widest + half_w * perp, z_w)
+    det.section_px = cross_section(inst, pixel, a2)
+    if det.section_px is not None:
+        det.grasp_width_m = metric_width(camera, det.section_px[0], det.section_px[1], z)
+    s = (inst.contour - inst.centroid) @ a2
+    ends = (inst.centroid + (s.min() - 0.5) * a2, inst.centroid + (s.max() + 0.5) * a2)
+    return metric_length(camera, ends[0], ends[1], z_w + det.width_m / 2), 0.5 * float(s.max() - s.min())
+
+
 def _measure(det: Detection, depth_m: np.ndarray, camera: Camera, gray: np.ndarray | None,
              axis: str, cfg: DetectConfig) -> None:
     """Fill the 3D fields of an instance's detection, or set ``reason``."""
@@ -191,52 +239,11 @@ def _measure(det: Detection, depth_m: np.ndarray, camera: Camera, gray: np.ndarr
         det.reason = (f"no valid depth at the grasp pixel ({100 * det.depth_valid_fraction:.0f}% of "
                       f"the object's pixels have depth)")
         return
-    a2 = inst.axis
-    det.axis_method = "pca"
-    if axis == "hough":
-        h = hough_axis(inst, gray if cfg.hough_source == "image" else None)
-        if h is not None:
-            a2, det.axis_method = h, "hough"
-        else:
-            det.axis_method = "pca (no Hough line)"
-    det.axis_px = a2
-    D = camera.deproject(pixel, z)
-    det.point_camera = D
-
-    # Sizes: round cross-section whose silhouette lies half a width below the top surface.
-    # W is measured at the widest place, with the depth seen there (the grasp pixel may be on
-    # the outline, where the surface already falls away).
-    perp = np.array([-a2[1], a2[0]])
-    z_w = window_depth(depth_m, inst, inst.widest, cfg.window_half, cfg.min_valid_depth,
-                       cfg.max_window_half)[0]
-    z_w = z_w if np.isfinite(z_w) else z
-    half_w = inst.width_px / 2
-    det.width_m = metric_width(camera, inst.widest - half_w * perp, inst.widest + half_w * perp, z_w)
-    det.section_px = cross_section(inst, pixel, a2)
-    if det.section_px is not None:
-        det.grasp_width_m = metric_width(camera, det.section_px[0], det.section_px[1], z)
-    z_centre = z_w + det.width_m / 2
-
-    s = (inst.contour - inst.centroid) @ a2
-    ends = (inst.centroid + (s.min() - 0.5) * a2, inst.centroid + (s.max() + 0.5) * a2)
-    length_plane = metric_length(camera, ends[0], ends[1], z_centre)
-    ref = camera.deproject(pixel + a2, z) - D
-    a3 = None
-    how = cfg.axis3d
-    if how == "auto":
-        how = "centreline" if inst.length_px >= 1.2 * inst.width_px else "pca"
-    if det.axis_method == "pca" and how == "pca":
-        pts = instance_points(depth_m, camera, inst, cfg.erode_px)
-        a3 = pca_axis_3d(pts, ref, gate_m=0.5 * length_plane + det.width_m)
-    elif det.axis_method == "pca" and how == "centreline":
-        a3 = centreline_axis_3d(depth_m, camera, inst, a2)
-        if a3 is not None and a3 @ ref < 0:
-            a3 = -a3
-    if a3 is None:
-        a3 = endpoint_axis_3d(depth_m, camera, inst, pixel, a2, 0.5 * float(s.max() - s.min()), z)
-        if a3 @ ref < 0:
-            a3 = -a3
-    det.axis_camera = a3
+    det.axis_px, det.axis_method = _axis_2d(inst, axis, gray, cfg)
+    D = det.point_camera = camera.deproject(pixel, z)
+    length_plane, half_len_px = _sizes(det, depth_m, camera, z, cfg)
+    a3 = det.axis_camera = _axis_3d(det, depth_m, camera, z, half_len_px,
+                                    0.5 * length_plane + det.width_m, cfg)
     # length_plane reconstructs the tuber as if it lay parallel to the image plane; a segment
     # along a3 seen from D projects (to first order) onto that plane as a3 − a3_z·D/D_z.
     shrink = float(np.hypot(a3[0] - a3[2] * D[0] / D[2], a3[1] - a3[2] * D[1] / D[2]))
