@@ -38,7 +38,11 @@ MIN_POINTS_PER_INTERVAL = 2
 #: Rounds of splitting the grid intervals that fail the dense check.
 MAX_REFINEMENTS = 2
 #: Rounds of slowing down / widening the smoothing window after the refinements.
-MAX_SMOOTHING_ROUNDS = 6
+MAX_SMOOTHING_ROUNDS = 8
+#: Fraction of the dense-check target used for the jerk (its check is coarser).
+JERK_MARGIN = 0.95
+#: Shortest moving-average window (s) of the jerk-limited time law.
+MIN_JERK_WINDOW = 1e-4
 #: Samples per grid interval in the dense post-check.
 CHECK_SAMPLES = 4
 
@@ -242,7 +246,7 @@ def time_path(waypoints, limits: JointLimits, *, path_points=None, path_speed_ma
     check = _Checker(limits, arc, path_speed_max, target)
     for attempt in range(MAX_REFINEMENTS + 1):
         base = _solve(constraints, path, wp, s, grid)
-        piece = base.with_time_law(smoothing=_jerk_window(base, limits, target)) if limit_jerk else base
+        piece = base.with_time_law(smoothing=_jerk_window(base, limits, check.targets[3])) if limit_jerk else base
         peaks, s_over = check(piece)
         if s_over is None:
             return piece
@@ -260,9 +264,10 @@ def time_path(waypoints, limits: JointLimits, *, path_points=None, path_speed_ma
     w = piece.smoothing
     for _ in range(MAX_SMOOTHING_ROUNDS):
         if max(peaks[0], peaks[1], peaks[2]) > target:
-            base = base.with_time_law(sd=base.sd * _slowdown(peaks[:3], target) * 0.999)
-        if peaks[3] > target:
-            w *= peaks[3] / target * 1.02
+            # aim 1% under: a wider window raises the speed averaged into corners
+            base = base.with_time_law(sd=base.sd * _slowdown(peaks[:3], 0.99 * target))
+        if peaks[3] > check.targets[3]:
+            w *= peaks[3] / check.targets[3] * 1.02
         piece = base.with_time_law(smoothing=w)
         peaks, s_over = check(piece)
         if s_over is None:
@@ -282,14 +287,15 @@ def _jerk_window(base: TimedPath, limits: JointLimits, target: float) -> float:
     Averaging over w makes the path jerk (sdd(t) - sdd(t - w))/w; its joint-space term
     |dq/ds|·|sdd(t) - sdd(t - w)|/w dominates.  Start from qdd_max/qddd_max (what a trapezoid,
     whose sdd steps by one acceleration, needs), evaluate that term on the unsmoothed law and
-    widen w in proportion (bang-bang switches step by two accelerations).
+    scale w in proportion: wider for bang-bang switches (two accelerations), narrower where
+    the accelerations used are small.
     """
     w = float(np.max(limits.qdd_max / limits.qddd_max))
     bp = np.union1d(base.t_grid, base.t_grid + w)[:-1]  # sdd is constant between these
     s1, _, u1, _ = base._base(bp)
     u0 = base._base(bp - w)[2]
     dom = np.max(np.abs(base._dq(s1) * ((u1 - u0) / w)[:, None]) / limits.qddd_max)
-    return w * dom / target * 1.01 if dom > target else w
+    return max(MIN_JERK_WINDOW, w * dom / target * 1.01)
 
 
 class _Checker:
@@ -302,12 +308,15 @@ class _Checker:
 
     def __init__(self, limits: JointLimits, arc, path_speed_max, target: float):
         self.limits, self.arc, self.target = limits, arc, target
+        # the jerk also varies between the check samples (the smoothed law crosses spline
+        # knots between breakpoints): keep JERK_MARGIN in hand
+        self.targets = np.array([target, target, target, target * JERK_MARGIN])
         self.cap = None if path_speed_max is None else float(path_speed_max)
 
     def __call__(self, piece: TimedPath):
         lim = self.limits
         bp = piece.breakpoints
-        n = CHECK_SAMPLES if piece.smoothing == 0.0 else max(1, CHECK_SAMPLES // 2)
+        n = CHECK_SAMPLES
         frac = np.arange(n + 1) / (n + 1)
         t = np.append((bp[:-1, None] + np.diff(bp)[:, None] * frac).ravel(), bp[-1] * (1 - 1e-12))
         jerk = piece.smoothing > 0.0
@@ -325,7 +334,7 @@ class _Checker:
         rc = np.abs(self.arc(s, 1)) * sd / self.cap if self.arc is not None else np.zeros(1)
         peaks = np.array([rv.max(), ra.max(), rc.max(),
                           np.max(np.abs(out[3]) / lim.qddd_max) if jerk else 0.0])
-        if peaks.max() <= self.target:
+        if np.all(peaks <= self.targets):
             return peaks, None
         r = np.maximum(rv, ra) if self.arc is None else np.maximum(np.maximum(rv, ra), rc)
         return peaks, s[r > self.target]

@@ -64,7 +64,7 @@ def test_jerk_limited_timing_at_1khz(kind):
     """Continuous acceleration, finite-difference jerk within qddd_max, other limits kept."""
     rng = np.random.default_rng(21 if kind == "smooth" else 22)
     dt = 1e-3
-    for _ in range(12):
+    for _ in range(30):
         n = NQ
         lim = JointLimits(np.full(n, -2.8), np.full(n, 2.8), rng.uniform(0.3, 3.0, n),
                           rng.uniform(0.5, 20.0, n), rng.uniform(300.0, 8000.0, n))
