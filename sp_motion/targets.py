@@ -33,6 +33,11 @@ def _unit(v, what: str) -> np.ndarray:
     return v / n
 
 
+def _cross(a, b) -> np.ndarray:
+    # np.cross handles general broadcasting and costs ~10x more for one 3-vector pair
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def _rot(axis: np.ndarray, angle: float) -> np.ndarray:
     return pin.AngleAxis(float(angle), np.asarray(axis, dtype=float)).matrix()
 
@@ -65,9 +70,9 @@ def approach_direction(grasp: Grasp, mode: str = "top_down", vector=None, tilt: 
 def _tilt_axis(u: np.ndarray, a: np.ndarray) -> np.ndarray:
     """The hinge of a tilt: the object axis (so the closing axis stays ⟂ to it); if the axis is
     parallel to the approach, any axis ⟂ to the approach."""
-    if np.linalg.norm(np.cross(u, a)) > 1e-6:
+    if np.linalg.norm(_cross(u, a)) > 1e-6:
         return u / np.linalg.norm(u)
-    h = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+    h = _cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
     return h / np.linalg.norm(h)
 
 
@@ -79,11 +84,11 @@ def grasp_frame(point, axis, approach) -> pin.SE3:
     """
     z = _unit(approach, "approach direction")
     u = _unit(axis, "object axis")
-    y = np.cross(z, u)
+    y = _cross(z, u)
     if np.linalg.norm(y) < 1e-6:
-        y = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
+        y = _cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
     y /= np.linalg.norm(y)
-    x = np.cross(y, z)
+    x = _cross(y, z)
     return pin.SE3(np.column_stack([x, y, z]), np.asarray(point, dtype=float).reshape(3))
 
 
