@@ -29,6 +29,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="execute slower: fraction of the plan's speed in (0, 1] (default 1)")
     p.add_argument("--start-tolerance", type=_positive, metavar="RAD",
                    help="max distance of the robot from the plan's start (rad, default 0.005)")
+    p.add_argument("--watchdog-timeout", type=_positive, metavar="S",
+                   help="no robot state for this long aborts the motion (s, default 0.09)")
     p.add_argument("--no-gripper", action="store_true", help="do not connect/run the gripper (plans without "
                                                              "gripper events only)")
     p.add_argument("--report", metavar="JSON", help="write the execution report as JSON")
@@ -43,6 +45,8 @@ def run(args: argparse.Namespace) -> int:
     overrides = {"speed_scaling": args.speed_scaling}
     if args.start_tolerance is not None:
         overrides["start_tolerance"] = args.start_tolerance
+    if args.watchdog_timeout is not None:
+        overrides["watchdog_timeout"] = args.watchdog_timeout
     try:
         report = execute_plan(args.plan, args.robot_ip, max_tracking_error=args.max_tracking_error,
                               log_path=args.log, gripper=not args.no_gripper,

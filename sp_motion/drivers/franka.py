@@ -147,13 +147,14 @@ class FrankaDriver(ArmDriver):
 
     ``gripper``: also connect the Franka Hand. ``realtime``: require a real-time kernel
     (libfranka's kEnforce); off by default (kIgnore). ``connect_timeout`` (s): how long the
-    address may take to answer; ``startup_timeout`` (s): helper process start + libfranka connect.
+    address may take to answer and libfranka to connect; ``startup_timeout`` (s): helper
+    process start (Python + pylibfranka import).
     """
 
     robot_name = "fr3"
 
     def __init__(self, ip: str, *, gripper: bool = True, realtime: bool = False, robot: str = "fr3",
-                 connect_timeout: float = 2.0, startup_timeout: float = 30.0):
+                 connect_timeout: float = 5.0, startup_timeout: float = 30.0):
         self.ip = str(ip)
         self.use_gripper = bool(gripper)
         self.realtime = bool(realtime)
@@ -191,10 +192,21 @@ class FrankaDriver(ArmDriver):
             self._arm = _Worker("arm", self.ip, self.realtime, self._ctrl_path, f"franka arm {self.ip}")
             if self.use_gripper:
                 self._gripper = _Worker("gripper", self.ip, False, self._ctrl_path, f"franka gripper {self.ip}")
-            _unwrap(self._arm.recv(self.startup_timeout))
-            if self._gripper is not None:
-                _unwrap(self._gripper.recv(self.startup_timeout))
+            for w in (self._arm, self._gripper):
+                if w is not None:
+                    w.recv(self.startup_timeout)            # ("started",): Python + pylibfranka loaded
+            for w in (self._arm, self._gripper):
+                if w is None:
+                    continue
+                try:
+                    _unwrap(w.recv(self.connect_timeout))
+                except CommunicationTimeoutError:
+                    raise RobotConnectionError(f"{w.name}: no libfranka connection within {self.connect_timeout:.1f} s "
+                                               "(host unreachable, not a Franka, or FCI not active)") from None
         except BaseException:
+            for w in (self._arm, self._gripper):
+                if w is not None:
+                    w.kill()        # a worker stuck in libfranka's connect would not answer "close"
             self.close()
             raise
 

@@ -67,6 +67,7 @@ def arm_main(conn, ip: str, realtime: bool, ctrl_name: str) -> None:
     except OSError:
         pass
     shm, ctrl = _attach(ctrl_name, (CTRL_SIZE,))
+    conn.send(("started", None))
     try:
         cfg = pf.RealtimeConfig.kEnforce if realtime else pf.RealtimeConfig.kIgnore
         try:
@@ -264,6 +265,7 @@ def gripper_main(conn, ip: str, ctrl_name: str) -> None:
     import pylibfranka as pf
 
     shm, ctrl = _attach(ctrl_name, (CTRL_SIZE,))
+    conn.send(("started", None))
     try:
         try:
             gripper = pf.Gripper(ip)
