@@ -71,7 +71,8 @@ class Camera:
         if self.fx <= 0 or self.fy <= 0:
             raise CameraError(f"camera focal lengths must be positive, got fx={self.fx}, fy={self.fy}")
         if self.depth_scale <= 0:
-            raise CameraError(f"camera depth_scale must be positive (metres per unit), got {self.depth_scale}")
+            raise CameraError("camera depth_scale must be positive (metres per unit), "
+                              f"got {self.depth_scale}")
         for name in ("width", "height"):
             v = getattr(self, name)
             if isinstance(v, bool) or not float(v).is_integer() or int(v) <= 0:
@@ -81,9 +82,11 @@ class Camera:
             try:
                 d = np.asarray(self.distortion, dtype=float).reshape(-1)
             except (TypeError, ValueError) as exc:
-                raise CameraError(f"camera distortion must be [k1, k2, p1, p2, k3], got {self.distortion!r}") from exc
+                raise CameraError("camera distortion must be [k1, k2, p1, p2, k3], "
+                                  f"got {self.distortion!r}") from exc
             if d.size != 5 or not np.all(np.isfinite(d)):
-                raise CameraError(f"camera distortion must be 5 finite numbers [k1, k2, p1, p2, k3], got {d.tolist()}")
+                raise CameraError("camera distortion must be 5 finite numbers [k1, k2, p1, p2, k3], "
+                                  f"got {d.tolist()}")
             self.distortion = None if not np.any(d) else d
         self.T_base_camera = _as_se3(self.T_base_camera)
 
@@ -103,7 +106,8 @@ class Camera:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "Camera":
-        """Camera from the YAML keys (width, height, fx, fy, cx, cy, depth_scale, distortion, T_base_camera)."""
+        """Camera from the YAML keys (width, height, fx, fy, cx, cy, depth_scale, distortion,
+        T_base_camera)."""
         if not isinstance(d, dict):
             raise CameraError(f"camera description must be a mapping, got {type(d).__name__}")
         missing = [k for k in ("width", "height", "fx", "fy", "cx", "cy") if k not in d]
@@ -166,7 +170,8 @@ class Camera:
             z = flat[:, 2]
             uv = np.stack([self.fx * flat[:, 0] / z + self.cx, self.fy * flat[:, 1] / z + self.cy], axis=1)
         else:
-            uv, _ = cv2.projectPoints(flat.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.K, self.distortion)
+            uv, _ = cv2.projectPoints(flat.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.K,
+                                      self.distortion)
             uv = uv.reshape(-1, 2)
         return uv.reshape(p.shape[:-1] + (2,))
 

@@ -176,7 +176,8 @@ def _grasp_pixel(inst: Instance2D, method: str, centroid: str) -> tuple[np.ndarr
     return c.astype(float), "centroid"
 
 
-def _axis_2d(inst: Instance2D, axis: str, gray: np.ndarray | None, cfg: DetectConfig) -> tuple[np.ndarray, str]:
+def _axis_2d(inst: Instance2D, axis: str, gray: np.ndarray | None,
+             cfg: DetectConfig) -> tuple[np.ndarray, str]:
     """Image axis (du, dv) and how it was found ("pca", "hough", "pca (no Hough line)")."""
     if axis == "hough":
         h = hough_axis(inst, gray if cfg.hough_source == "image" else None)
@@ -202,7 +203,8 @@ def _axis_3d(det: Detection, depth_m: np.ndarray, camera: Camera, z: float, half
     return -a3 if a3 @ ref < 0 else a3
 
 
-def _sizes(det: Detection, depth_m: np.ndarray, camera: Camera, z: float, cfg: DetectConfig) -> tuple[float, float]:
+def _sizes(det: Detection, depth_m: np.ndarray, camera: Camera, z: float,
+           cfg: DetectConfig) -> tuple[float, float]:
     """Set width_m (W), grasp_width_m (AB); return (length in a plane ∥ image, half length px).
 
     Round cross-section model: the silhouette lies half a width below the top surface. W is
