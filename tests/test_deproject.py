@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from perception.camera import Camera
-from perception.deproject import (centreline_axis_3d, depth_to_metres, endpoint_axis_3d, instance_points,
-                                  metric_width, pca_axis_3d, window_depth)
+from perception.deproject import (centreline_axis_3d, cut_at_depth_steps, depth_to_metres, endpoint_axis_3d,
+                                  instance_points, metric_width, pca_axis_3d, window_depth)
 from perception.geometry import analyze_mask
 from perception_synth import render, spindle
 from sp_motion.errors import ImageError
@@ -103,3 +103,26 @@ def test_metric_width_of_round_section():
     perp = np.array([-i2d.axis[1], i2d.axis[0]]) * i2d.width_px / 2
     a, b = i2d.centroid - perp, i2d.centroid + perp
     assert metric_width(CAM, a, b, zt) == pytest.approx(0.07, rel=0.02)
+
+
+def test_depth_cut_separates_overlap_and_side_by_side_but_not_one_tuber():
+    import cv2
+
+    side = [spindle((0.46, -0.1), 0.2, 0.06, 0.0), spindle((0.46, -0.04), 0.2, 0.06, 0.0)]
+    low = spindle((0.5, 0.12), 0.2, 0.06, 0.0)
+    high = spindle((0.5, 0.12), 0.2, 0.05, np.pi / 2)
+    high.centres[:, 2] += 0.06                      # lies across ``low``
+    _, depth, inst = render(CAM, side + [low, high])
+    z = depth_to_metres(depth, CAM)
+    binary = (inst > 0).astype(np.uint8)
+    assert cv2.connectedComponents(binary)[0] - 1 == 2
+    cut = cut_at_depth_steps(binary, z)
+    n, lab = cv2.connectedComponents(cut, connectivity=8)
+    # side-by-side pair: 2; the crossing pair: the top one plus the two visible ends below
+    assert n - 1 == 5
+    for k in range(1, n):                           # every piece belongs to one tuber
+        ids = np.unique(inst[lab == k])
+        assert ids.size == 1 and ids[0] > 0
+    assert (binary & ~cut.astype(bool)).sum() < 0.05 * binary.sum()   # thin cuts only
+    single = (inst == 1).astype(np.uint8)
+    np.testing.assert_array_equal(cut_at_depth_steps(single, np.where(inst == 1, z, 0.7)), single)

@@ -91,6 +91,9 @@ def test_touching_tubers_are_split_in_two():
     for i in pair:
         assert i.area_px == pytest.approx(np.pi * 70 * 25, rel=0.05)
     assert len(analyze_mask(img, split=SplitConfig(enabled=False))) == 2
+    keep = np.zeros_like(img, bool)
+    keep[240, 250] = True                            # e.g. already cut using depth
+    assert len(analyze_mask(img, keep_whole=keep)) == 2
 
 
 def test_single_tubers_are_not_split():
