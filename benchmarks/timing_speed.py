@@ -154,7 +154,10 @@ def main() -> None:
 
 
 def parametrizer_comparison(rng, lim, repeats: int) -> None:
-    """toppra's own TOPPRA class with its two parametrizers vs time_path, same grid (100)."""
+    """toppra's own TOPPRA class with its two parametrizers vs time_path, same grid (100).
+
+    CPU ms of the timing call only (toppra's trajectory objects then evaluate samples in a
+    Python loop; time_path's are vectorised and include the dense limit check)."""
     import toppra
     import toppra.algorithm
     import toppra.constraint as tc
@@ -164,17 +167,17 @@ def parametrizer_comparison(rng, lim, repeats: int) -> None:
                                          discretization_scheme=tc.DiscretizationType.Interpolation)
     paths = [smooth_path(rng, lim, 10) for _ in range(repeats)]
     print("\nparametrizers on 10-waypoint curves, 100 gridpoints (peak ratios at 1 kHz):")
-    print(f"{'method':<44}{'ms med':>8}{'qd/lim':>8}{'qdd/lim':>9}")
+    print(f"{'method':<44}{'cpu ms':>8}{'qd/lim':>8}{'qdd/lim':>9}")
     for name in ("ParametrizeSpline", "ParametrizeConstAccel"):
         ts, rv, ra = [], [], []
         for wp in paths:
             s = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(wp, axis=0), axis=1))))
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             path = toppra.SplineInterpolator(s, wp)
             inst = toppra.algorithm.TOPPRA([vel, acc], path, gridpoints=np.linspace(0, s[-1], 100),
                                            solver_wrapper="seidel", parametrizer=name)
             traj = inst.compute_trajectory(0.0, 0.0)
-            ts.append(time.perf_counter() - t0)
+            ts.append(time.process_time() - t0)
             t = np.linspace(0.0, traj.duration, int(traj.duration * 1e3) + 1)
             rv.append(np.max(np.abs(traj(t, 1)) / lim.qd_max))
             ra.append(np.max(np.abs(traj(t, 2)) / lim.qdd_max))
@@ -182,9 +185,9 @@ def parametrizer_comparison(rng, lim, repeats: int) -> None:
     for jerk in (False, True):
         ts, rv, ra = [], [], []
         for wp in paths:
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             piece = time_path(wp, lim, gridpoints=100, limit_jerk=jerk)
-            ts.append(time.perf_counter() - t0)
+            ts.append(time.process_time() - t0)
             a, b, _ = ratios(piece, lim)
             rv.append(a)
             ra.append(b)
