@@ -246,7 +246,9 @@ def time_path(waypoints, limits: JointLimits, *, path_points=None, path_speed_ma
     check = _Checker(limits, arc, path_speed_max, target)
     for attempt in range(MAX_REFINEMENTS + 1):
         base = _solve(constraints, path, wp, s, grid)
-        piece = base.with_time_law(smoothing=_jerk_window(base, limits, check.targets[3])) if limit_jerk else base
+        piece = base
+        if limit_jerk:
+            piece = base.with_time_law(smoothing=_jerk_window(base, limits, check.targets[3]))
         peaks, s_over = check(piece)
         if s_over is None:
             return piece

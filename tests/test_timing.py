@@ -9,9 +9,8 @@ import pytest
 from sp_motion.errors import TimingError
 from sp_motion.limits import JointLimits
 from sp_motion.timing import straight_line_duration, time_path, trapezoid_duration
-from sp_motion.trajectory import TimedPath
+from sp_motion.trajectory import TimedPath, Trajectory
 from sp_motion.validate import validate_trajectory
-from sp_motion.trajectory import Trajectory
 
 NQ = 7
 FR3_QD = np.array([2.62, 2.62, 2.62, 2.62, 5.26, 4.18, 5.26])
