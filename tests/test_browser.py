@@ -1,5 +1,6 @@
-"""The exported HTML in a real browser: headless Chromium renders the robot with WebGL and the
-``?t=`` seek hook poses it at two different times (screenshots compared pixel by pixel)."""
+"""The exported HTML in a real browser: headless Chromium unpacks the gzipped meshcat commands,
+renders the robot with WebGL and the ``?t=`` seek hook poses it at two different times
+(screenshots compared pixel by pixel)."""
 
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ SIZE = (640, 480)
 # nothing that reaches for the network on these offline machines, a fresh profile per run.
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
          "--disable-background-networking", "--disable-component-update", "--disable-sync",
+         "--enable-unsafe-swiftshader",  # software WebGL: opt in (the silent fallback is deprecated)
          "--hide-scrollbars", f"--window-size={SIZE[0]},{SIZE[1]}", "--virtual-time-budget=6000"]
 
 

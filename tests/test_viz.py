@@ -236,10 +236,24 @@ def test_export_html_is_self_contained(tmp_path, plan, camera):
     assert "new MeshCat.Viewer" in text and "viewer.animator" in text  # seek hook
     assert "<script src" not in text and "http://" not in text.split("<script>", 2)[2][:2000]
     assert "sp_motion pick plan (fr3)" in text  # caption
-    assert text.count("fetch(\"data:application/octet-binary;base64,") > 20
+    assert "fetch(\"data:application/octet-binary;base64," not in text  # all gzipped
+    assert "DecompressionStream" in text
     assert 0.9e6 < path.stat().st_size < 8e6  # viewer JS (~0.85 MB) + collision meshes + cloud
     with pytest.raises(VisualizationError, match="needs the robot"):
         export_html(object(), None, tmp_path / "x.html")
+
+
+def test_gzipped_page_holds_exactly_meshcats_commands(plan):
+    from sp_motion.viz.html import finish_html, unpack_commands
+
+    viewer = PickViewer("fr3", geometry="collision")
+    viewer.show_plan(plan, fps=10)
+    page = viewer.vis.static_html()
+    original = unpack_commands(page)
+    assert len(original) > 20
+    small = finish_html(page, compress=True)
+    assert unpack_commands(small) == original  # same commands, same order
+    assert len(small) < len(finish_html(page, compress=False))
 
 
 def test_export_html_from_a_saved_plan_file(tmp_path, plan):

@@ -34,7 +34,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--method", default="centroid", help="grasp pixel: centroid | nearest-contour | auto")
     p.add_argument("--axis", default="pca", help="object axis: pca | hough")
     p.add_argument("--geometry", choices=("visual", "collision"), default="visual",
-                   help="robot meshes in the HTML: visual (true look, large file) or collision (small)")
+                   help="robot meshes in the HTML: visual (true look, ~14 MB for the FR3) or collision (~3 MB)")
     p.add_argument("--fps", type=float, default=30.0, help="keyframes per second in the HTML animation")
     p.add_argument("--no-html", action="store_true", help="skip the meshcat HTML export")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")

@@ -154,15 +154,15 @@ class PickViewer:
             head += f", candidate {cand}"
         return head + (f"\n{segs}" if segs else "") + "\nadd ?t=SECONDS to the URL to pause at a time"
 
-    def html(self, caption: str | None = None) -> str:
+    def html(self, caption: str | None = None, compress: bool = True) -> str:
         """The self-contained HTML page of the current scene (see :mod:`sp_motion.viz.html`)."""
-        return finish_html(self.vis.static_html(), caption, target=self.view_target)
+        return finish_html(self.vis.static_html(), caption, target=self.view_target, compress=compress)
 
-    def save_html(self, path: str | Path, caption: str | None = None) -> Path:
+    def save_html(self, path: str | Path, caption: str | None = None, compress: bool = True) -> Path:
         """Write :meth:`html` to ``path``; returns it."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(self.html(caption), encoding="utf-8")
+        path.write_text(self.html(caption, compress), encoding="utf-8")
         return path
 
     @property
