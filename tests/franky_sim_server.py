@@ -103,6 +103,7 @@ class FrankySim:
     def stop(self) -> None:
         if self.proc is not None and self.proc.poll() is None:
             try:
+                os.killpg(self.proc.pid, signal.SIGCONT)   # in case a test froze it
                 os.killpg(self.proc.pid, signal.SIGTERM)
                 self.proc.wait(5)
             except (subprocess.TimeoutExpired, ProcessLookupError):

@@ -6,7 +6,7 @@
 ``writeOnce(JointPositions)`` at the controller's 1 kHz, ``motion_finished`` on the last
 command; the other owns ``pylibfranka.Gripper`` and runs open (``move``) / close (``grasp``)
 at their plan times. This process checks and re-times the plan, watches the streamer's
-heartbeat (watchdog, default 50 ms: the robot stops answering -> the streamer is killed and
+heartbeat (watchdog, default 80 ms: the robot stops answering -> the streamer is killed and
 CommunicationTimeoutError raised, long before libfranka's own 1 s UDP timeout) and builds
 the ExecutionReport.
 
@@ -91,14 +91,16 @@ class _Worker:
             raise RobotConnectionError(f"{self.name} is not running (connection lost earlier)") from None
         return _unwrap(self.recv(timeout))
 
-    def kill(self) -> None:
+    def kill(self, wait: bool = True) -> None:
+        """SIGKILL the process (reaped now, or by close() later with ``wait=False``)."""
         if self.alive:
             self.proc.kill()
-        try:
-            self.proc.wait(2.0)
-        except subprocess.TimeoutExpired:
-            pass
-        self.conn.close()
+        if wait:
+            try:
+                self.proc.wait(2.0)
+            except subprocess.TimeoutExpired:
+                pass
+            self.conn.close()
 
     def close(self, timeout: float = 2.0) -> None:
         if self.alive:
@@ -308,7 +310,7 @@ class FrankaDriver(ArmDriver):
                 now = time.monotonic()
                 if ctrl[C_PHASE] == PHASE_STREAMING and ctrl[C_CYCLE] > 0:
                     silent = now - ctrl[C_HEARTBEAT]
-                    if silent > 0.005 and now - last_tcp_check > 0.005:
+                    if silent > 0.003 and now - last_tcp_check > 0.002:
                         last_tcp_check = now
                         if _tcp_established(self.ip, ROBOT_PORT) is False:
                             fault = RobotConnectionError(
@@ -335,11 +337,10 @@ class FrankaDriver(ArmDriver):
                 ctrl[C_ABORT] = 1.0      # decelerate along the path, keep watching
         n = int(ctrl[C_CYCLE])
         if fault is not None:
-            # kill first: not one more command may reach the robot
-            arm.kill()
+            # kill first: not one more command may reach the robot (reaped at close())
+            arm.kill(wait=False)
             if self._gripper is not None:
-                self._gripper.kill()
-                self._gripper = None
+                self._gripper.kill(wait=False)
         grip = self._gripper_results(program, opts, wait=fault is None)
         status, message, error = "success", "", None
         final_q = None
