@@ -33,7 +33,7 @@ def demo(tmp_path_factory):
 def test_demo_report(demo):
     out, stdout = demo
     for line in ("segmentation:", "objects found:", "chosen grasp #", "segments: transfer",
-                 "time per stage:", "open the 3D replay: file://"):
+                 "time per stage:", "open the 3D replay ("):
         assert line in stdout, f"missing {line!r} in the report:\n{stdout}"
     assert str((out / "plan.html").resolve().as_uri()) in stdout
     # The demo says which segmentation it used: the shipped model once there is one.

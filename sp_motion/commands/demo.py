@@ -160,8 +160,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"wrote {out / 'grasps.json'}")
         raise PlanningError(f"none of the {len(result.detections)} detected grasps could be planned "
                             "(see the reasons above)")
-    det = result.detections[index]
-    g = det.grasp
+    g = result.detections[index].grasp
     print(f"chosen grasp #{index + 1} (score {g.score:.2f}, class {g.shape_class}): point "
           f"({g.point[0]:.3f}, {g.point[1]:.3f}, {g.point[2]:.3f}) m, axis "
           f"({g.axis[0]:.2f}, {g.axis[1]:.2f}, {g.axis[2]:.2f}), width "
@@ -193,7 +192,8 @@ def run(args: argparse.Namespace) -> int:
           + f" (total {total:.0f} ms)")
     print("wrote " + ", ".join(str(p) for p in written))
     if html is not None:
-        print(f"open the 3D replay: {html.resolve().as_uri()}  (add ?t=1.5 to pause at 1.5 s)")
+        print(f"open the 3D replay ({html.stat().st_size / 1e6:.1f} MB, self-contained): "
+              f"{html.resolve().as_uri()}  (add ?t=1.5 to pause at 1.5 s)")
     return 0
 
 
