@@ -20,7 +20,7 @@ import pytest
 
 import sp_motion
 from sp_motion.drivers import ExecutionOptions, FrankaDriver, execute_plan
-from sp_motion.errors import ExecutionRefusedError, RobotConnectionError, TrackingError
+from sp_motion.errors import ExecutionRefusedError, GripperError, RobotConnectionError, TrackingError
 from franky_sim_server import FrankySim, free_loopback_address, joint_plan_dict, write_json
 
 pytestmark = pytest.mark.sim
@@ -160,6 +160,33 @@ def test_unreachable_host_gives_a_clear_error_quickly():
     r = subprocess.run([sys.executable, "-m", "sp_motion.cli", "execute", "nonexistent.json", "--robot-ip", host],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 1 and r.stderr.startswith("error: ")
+
+
+@pytest.mark.slow
+def test_failed_grasp_stops_at_the_grasp_without_lifting(sim, driver, tmp_path):
+    st = driver.state()
+    plan = sp_motion.plan_pick("fr3", sp_motion.Grasp(**GRASP), q_start=st.q)
+    d = plan_to_dict_json(plan, tmp_path / "bad_grasp.json")
+    close = next(g for g in d["gripper"] if g["action"] == "close")
+    close["width"] = 0.01               # the 50 mm tuber stops the fingers 40 mm early: not "held"
+    path = write_json(d, tmp_path / "bad_grasp.json")
+    z0 = _object_z(sim)
+    with pytest.raises(GripperError, match="grasp failed"):
+        driver.execute(path, ExecutionOptions(watchdog_timeout=WATCHDOG, grasp_epsilon=0.01))
+    seg = plan.segment("grasp")
+    q_grasp = plan.trajectory.sample(seg.t_start)[0]
+    rep = driver.state()
+    np.testing.assert_allclose(rep.q_d, q_grasp, atol=1e-6)        # stopped at the grasp, no lift
+    time.sleep(0.3)
+    assert abs(_object_z(sim) - z0) < 0.01
+    # back to where we came from, opening first (leaves the tuber for the next test)
+    back = joint_plan_dict([driver.state().q, st.q], gripper=[("transfer", "start", "open", 0.08)])
+    driver.execute(write_json(back, tmp_path / "back.json"), ExecutionOptions(watchdog_timeout=WATCHDOG))
+
+
+def plan_to_dict_json(plan, path):
+    plan.to_json(path)
+    return json.loads(path.read_text())
 
 
 @pytest.mark.slow

@@ -8,7 +8,7 @@ joint order of the robot YAML.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -71,10 +71,9 @@ class ExecutionOptions:
     require_grasp: bool = True
     gripper_speed: float = 0.05
     gripper_force: float | None = None
-    grasp_epsilon: float = 0.01
+    grasp_epsilon: float = 0.02
     smoothing_window: float = 0.02
     log_path: str | None = None
-    extra: dict = field(default_factory=dict)
 
 
 class ArmDriver(ABC):

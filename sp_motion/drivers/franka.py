@@ -291,7 +291,7 @@ class FrankaDriver(ArmDriver):
         ctrl[:] = 0.0
         ctrl[C_PHASE] = PHASE_IDLE
         lim = program.limits
-        job = {"q": program.q, "dt": program.dt, "blocking": program.blocking,
+        job = {"q": program.q, "rest": program.rest, "dt": program.dt, "blocking": program.blocking,
                "limits": {k: getattr(lim, k) for k in ("q_min", "q_max", "qd_max", "qdd_max", "qddd_max")},
                "max_tracking_error": float(opts.max_tracking_error), "start_tolerance": float(opts.start_tolerance),
                "gripper_timeout": float(opts.gripper_timeout), "require_grasp": bool(opts.require_grasp),

@@ -113,6 +113,7 @@ def _stream(pf, robot, job: dict, ctrl: np.ndarray) -> tuple:
     from .safety import CommandGuard, StopProfile
 
     Q = np.asarray(job["q"], float)
+    Q_rest = np.asarray(job["rest"], bool)
     n, nq = Q.shape
     dt = float(job["dt"])
     limits = JointLimits(**job["limits"])
@@ -173,6 +174,13 @@ def _stream(pf, robot, job: dict, ctrl: np.ndarray) -> tuple:
                                 f"start before motion (tolerance {start_tol:.4f} rad); no motion")
                     break
                 delta = q_d - Q[0]
+                if float(np.max(np.abs(delta))) > max(start_tol, 0.01):
+                    cmd = pf.JointPositions(list(q_d))
+                    cmd.motion_finished = True
+                    ctl.writeOnce(cmd)
+                    info.update(reason="refused", message=f"the controller's target q_d is {np.max(np.abs(delta)):.4f} "
+                                "rad from the plan start (a previous motion did not end there); no motion")
+                    break
                 guard.reset(q_d)
             else:
                 # -- tracking error and abort requests start a stop along the path
@@ -189,6 +197,8 @@ def _stream(pf, robot, job: dict, ctrl: np.ndarray) -> tuple:
                         info.update(reason=why[0], message=why[1])
                         stop = StopProfile(vel_at(u) * speed, limits)
                         stop_tau = 0.0
+                        if ctrl[C_HOLD] > 0 or Q_rest[min(int(u), n - 1)]:
+                            speed = 0.0          # already at rest (e.g. holding for the gripper): stop here
                 # -- gripper events at rest points: hold until the gripper is done
                 holding = False
                 if next_block < len(blocking) and stop is None:
@@ -201,7 +211,7 @@ def _stream(pf, robot, job: dict, ctrl: np.ndarray) -> tuple:
                             if failed and require_grasp:
                                 info.update(reason="gripper", message="grasp failed (gripper did not "
                                                                       "hold the object); stopped at rest")
-                                stop = StopProfile(np.zeros(nq), limits, t_min=0.0)
+                                stop, speed = StopProfile(np.zeros(nq), limits), 0.0
                             next_block += 1
                             hold_since = None
                         else:
@@ -210,9 +220,9 @@ def _stream(pf, robot, job: dict, ctrl: np.ndarray) -> tuple:
                             if now - hold_since > grip_timeout:
                                 info.update(reason="gripper", message=f"gripper did not finish within "
                                                                       f"{grip_timeout:.1f} s; stopped at rest")
-                                stop = StopProfile(np.zeros(nq), limits, t_min=0.0)
+                                stop, speed = StopProfile(np.zeros(nq), limits), 0.0
                 ctrl[C_HOLD] = 1.0 if holding else 0.0
-                if stop is not None:
+                if stop is not None and speed > 0.0:
                     for _ in range(max(steps, 0)):
                         stop_tau += dt
                         speed = stop.factor(stop_tau)

@@ -23,13 +23,14 @@ from .smoothing import FRANKA_DT, CommandTrajectory, SmoothingConfig, smooth_pla
 
 @dataclass
 class StreamProgram:
-    """Commands ``q`` (n, nq) at ``dt`` (settle hold included), the smoothing result, gripper
-    events (dicts with exec_time, action, width, speed, force, epsilon, plan_time) and the
+    """Commands ``q`` (n, nq) at ``dt`` (settle hold included) and their ``rest`` mask, the
+    smoothing result, gripper events (dicts with exec_time, action, width, speed, force, epsilon, plan_time) and the
     blocking ones as (command index, event number)."""
 
     plan: object
     commands: CommandTrajectory
     q: np.ndarray
+    rest: np.ndarray
     dt: float
     events: list[dict]
     blocking: list[tuple[int, int]]
@@ -82,6 +83,7 @@ def build_program(plan, robot, options: ExecutionOptions | None = None) -> Strea
     check_commands(cmds.q, dt, limits, robot.joint_names)
     n_settle = int(round(max(opts.settle_time, 0.0) / dt))
     q_all = np.concatenate([cmds.q, np.repeat(cmds.q[-1:], n_settle, axis=0)])
+    rest_all = np.concatenate([cmds.rest, np.ones(n_settle, bool)])
     force = float(opts.gripper_force if opts.gripper_force is not None else robot.gripper.force)
     max_open = float(robot.gripper.max_opening)
     events, blocking = [], []
@@ -95,5 +97,5 @@ def build_program(plan, robot, options: ExecutionOptions | None = None) -> Strea
                        "force": force, "epsilon": float(opts.grasp_epsilon)})
         if opts.wait_for_gripper and cmds.rest[idx]:
             blocking.append((idx, i))
-    return StreamProgram(plan=pf, commands=cmds, q=q_all, dt=dt, events=events, blocking=blocking,
-                         limits=limits)
+    return StreamProgram(plan=pf, commands=cmds, q=q_all, rest=rest_all, dt=dt, events=events,
+                         blocking=blocking, limits=limits)

@@ -149,6 +149,8 @@ class StopProfile:
         self.duration = max(t_min, 3.0 * float(np.max(np.abs(v_path) / limits.qdd_max)))
 
     def factor(self, tau: float) -> float:
+        if self.duration <= 0.0:
+            return 0.0
         x = min(max(tau / self.duration, 0.0), 1.0)
         return 1.0 - x * x * (3.0 - 2.0 * x)
 
