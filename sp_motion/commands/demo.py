@@ -15,10 +15,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+from perception.scenes.io import DEMO_SCENE_DIR as DEMO_SCENE  # the bundled RGB-D scene
 
 from ..errors import InputError, PlanningError
-
-DEMO_SCENE = Path(__file__).resolve().parents[2] / "perception" / "assets" / "demo_scene"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
