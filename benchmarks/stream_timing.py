@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import signal
 import sys
 import tempfile
@@ -29,25 +28,14 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
+sys.path.insert(0, str(REPO / "benchmarks"))
 
 from franky_sim_server import FrankySim, joint_plan_dict, write_json  # noqa: E402
+from plan_latency import machine  # noqa: E402  (CPU model, cores, load average)
 
 from sp_motion.drivers import ExecutionOptions, FrankaDriver  # noqa: E402
 from sp_motion.drivers.franka_worker import C_CYCLE  # noqa: E402
 from sp_motion.errors import RobotConnectionError  # noqa: E402
-
-
-def machine() -> str:
-    cpu = platform.processor() or "?"
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
-    return f"{cpu}, {os.cpu_count()} cores, load average {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f}"
 
 
 def ten_second_plan(q0: np.ndarray, tmp: Path) -> Path:

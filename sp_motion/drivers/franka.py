@@ -306,6 +306,8 @@ class FrankaDriver(ArmDriver):
             try:
                 if arm.conn.poll(0.001):
                     result = arm.conn.recv()
+                    if result[0] == "ok":          # the streamer's own ("done" | "error", ...) tuple
+                        result = result[1]
                     break
                 now = time.monotonic()
                 if ctrl[C_PHASE] == PHASE_STREAMING and ctrl[C_CYCLE] > 0:

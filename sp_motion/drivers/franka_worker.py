@@ -57,6 +57,36 @@ def _state_dict(s) -> dict:
             "mode": str(s.robot_mode).split(".")[-1].lstrip("k"), "time": float(s.time.to_sec())}
 
 
+# --- request loop ------------------------------------------------------------------------------
+def _serve(conn, ctrl_name: str, connect, handlers) -> None:
+    """Say "started", ``device = connect()``, then answer requests ``(name, *args)`` with
+    ``("ok", handlers[name](device, ctrl, *args))`` or an error tuple, until "close"."""
+    shm, ctrl = _attach(ctrl_name, (CTRL_SIZE,))
+    conn.send(("started", None))
+    try:
+        try:
+            device = connect()
+        except Exception as exc:  # noqa: BLE001 -- every libfranka error goes back typed by name
+            conn.send(_error_tuple(exc))
+            return
+        conn.send(("ok", None))
+        while True:
+            name, *args = conn.recv()
+            if name == "close":
+                conn.send(("ok", None))
+                return
+            try:
+                if name not in handlers:
+                    raise ValueError(f"unknown request {name!r}")
+                conn.send(("ok", handlers[name](device, ctrl, *args)))
+            except Exception as exc:  # noqa: BLE001
+                conn.send(_error_tuple(exc))
+    except (EOFError, KeyboardInterrupt, BrokenPipeError):
+        return
+    finally:
+        del ctrl
+
+
 # --- arm ---------------------------------------------------------------------------------------
 def arm_main(conn, ip: str, realtime: bool, ctrl_name: str) -> None:
     """Own one ``pylibfranka.Robot``; serve "state", "execute", "recover", "close" requests."""
@@ -66,39 +96,12 @@ def arm_main(conn, ip: str, realtime: bool, ctrl_name: str) -> None:
         os.nice(-5)   # with realtime=True libfranka itself sets a real-time scheduler)
     except OSError:
         pass
-    shm, ctrl = _attach(ctrl_name, (CTRL_SIZE,))
-    conn.send(("started", None))
-    try:
-        cfg = pf.RealtimeConfig.kEnforce if realtime else pf.RealtimeConfig.kIgnore
-        try:
-            robot = pf.Robot(ip, cfg)
-        except Exception as exc:  # noqa: BLE001 -- every libfranka error goes back typed by name
-            conn.send(_error_tuple(exc))
-            return
-        conn.send(("ok", None))
-        while True:
-            req = conn.recv()
-            cmd = req[0]
-            try:
-                if cmd == "state":
-                    conn.send(("ok", _state_dict(robot.read_once())))
-                elif cmd == "execute":
-                    conn.send(_stream(pf, robot, req[1], ctrl))
-                elif cmd == "recover":
-                    robot.automatic_error_recovery()
-                    conn.send(("ok", None))
-                elif cmd == "close":
-                    conn.send(("ok", None))
-                    return
-                else:
-                    conn.send(("error", "ValueError", f"unknown request {cmd!r}", ""))
-            except Exception as exc:  # noqa: BLE001
-                ctrl[C_PHASE] = PHASE_DONE
-                conn.send(_error_tuple(exc))
-    except (EOFError, KeyboardInterrupt, BrokenPipeError):
-        return
-    finally:
-        del ctrl
+    cfg = pf.RealtimeConfig.kEnforce if realtime else pf.RealtimeConfig.kIgnore
+    _serve(conn, ctrl_name, lambda: pf.Robot(ip, cfg), {
+        "state": lambda robot, ctrl: _state_dict(robot.read_once()),
+        "execute": lambda robot, ctrl, job: _stream(pf, robot, job, ctrl),
+        "recover": lambda robot, ctrl: robot.automatic_error_recovery(),
+    })
 
 
 def _stream(pf, robot, job: dict, ctrl: np.ndarray) -> tuple:
@@ -274,41 +277,17 @@ def gripper_main(conn, ip: str, ctrl_name: str) -> None:
     """Own one ``pylibfranka.Gripper``; serve "state", "move", "grasp", "homing", "schedule"."""
     import pylibfranka as pf
 
-    shm, ctrl = _attach(ctrl_name, (CTRL_SIZE,))
-    conn.send(("started", None))
-    try:
-        try:
-            gripper = pf.Gripper(ip)
-        except Exception as exc:  # noqa: BLE001
-            conn.send(_error_tuple(exc))
-            return
-        conn.send(("ok", None))
-        while True:
-            req = conn.recv()
-            cmd = req[0]
-            try:
-                if cmd == "state":
-                    s = gripper.read_once()
-                    conn.send(("ok", {"width": s.width, "max_width": s.max_width, "is_grasping": bool(s.is_grasped)}))
-                elif cmd == "move":
-                    conn.send(("ok", bool(gripper.move(*req[1:]))))
-                elif cmd == "grasp":
-                    conn.send(("ok", bool(gripper.grasp(*req[1:]))))
-                elif cmd == "homing":
-                    conn.send(("ok", bool(gripper.homing())))
-                elif cmd == "schedule":
-                    conn.send(("ok", _run_schedule(gripper, req[1], ctrl)))
-                elif cmd == "close":
-                    conn.send(("ok", None))
-                    return
-                else:
-                    conn.send(("error", "ValueError", f"unknown request {cmd!r}", ""))
-            except Exception as exc:  # noqa: BLE001
-                conn.send(_error_tuple(exc))
-    except (EOFError, KeyboardInterrupt, BrokenPipeError):
-        return
-    finally:
-        del ctrl
+    def state(g, ctrl):
+        s = g.read_once()
+        return {"width": s.width, "max_width": s.max_width, "is_grasping": bool(s.is_grasped)}
+
+    _serve(conn, ctrl_name, lambda: pf.Gripper(ip), {
+        "state": state,
+        "move": lambda g, ctrl, *a: bool(g.move(*a)),
+        "grasp": lambda g, ctrl, *a: bool(g.grasp(*a)),
+        "homing": lambda g, ctrl: bool(g.homing()),
+        "schedule": lambda g, ctrl, events: _run_schedule(g, events, ctrl),
+    })
 
 
 def _run_schedule(gripper, events: list[dict], ctrl: np.ndarray) -> list[dict]:
