@@ -295,3 +295,17 @@ def test_scene_from_the_bundled_folder_and_from_detections():
     viewer = PickViewer("fr3", vis, geometry="collision")
     drawn = viewer.show_scene(scene, point_stride=8)
     assert drawn["tubers"] == len(gt) and drawn["points"] > 0.8 * (640 // 8) * (480 // 8)
+
+
+def test_ur5_gripper_boxes_close_and_its_palm_stays():
+    robot = load_robot("ur5")
+    vis = offline_visualizer()
+    rv = RobotViz.from_robot(vis, robot, geometry="visual")
+    names = [g.name for g in robot.visual_model.geometryObjects if g.name.startswith("tool0")]
+    rv.display(robot.q_home, gripper_width=robot.gripper.max_opening)
+    before = {n: vis.window.transform(f"/meshcat/robot/visuals/{n}")[:3, 3] for n in names}
+    rv.display(robot.q_home, gripper_width=0.0)
+    moved = {n: np.linalg.norm(vis.window.transform(f"/meshcat/robot/visuals/{n}")[:3, 3] - before[n])
+             for n in names}
+    assert sorted(np.round(list(moved.values()), 6)) == pytest.approx(
+        [0.0, robot.gripper.max_opening / 2, robot.gripper.max_opening / 2], abs=1e-6)

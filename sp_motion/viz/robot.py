@@ -105,7 +105,9 @@ class RobotViz:
         y = tcp.rotation[:, 1]
         for g in self._fingers:
             M = self.geom_data.oMg[self.geom_model.getGeometryId(g.name)]
-            side = np.sign(float(y @ (self.data.oMf[g.parentFrame].translation - tcp.translation)))
+            # Which side of the TCP this piece sits on (0 for a palm on the axis: it stays).
+            offset = float(y @ (M.translation - tcp.translation))
+            side = 0.0 if abs(offset) < 1e-4 else np.sign(offset)
             T = M.homogeneous.copy()
             T[:3, 3] -= side * delta * y
             T = applyScalingOnHomegeneousTransform(T, g.meshScale)
