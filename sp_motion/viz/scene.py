@@ -120,7 +120,9 @@ class Scene:
 
     @classmethod
     def from_detection(cls, result, rgb=None, depth=None, **kwargs) -> "Scene":
-        """Ellipsoids fitted from a ``perception.detect`` result (accepted detections)."""
+        """Ellipsoids fitted from a ``perception.detect`` result (accepted detections): along
+        the measured 3D axis, L × W (0.10 m × 0.05 m where unmeasured, e.g. a tuber cut by the
+        image border), the centre 0.35·W below the surface grasp point."""
         tubers = []
         for i, d in enumerate(result.detections):
             length = d.length_m or 0.1
