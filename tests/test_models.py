@@ -18,11 +18,19 @@ from perception.models.dynamic_conv import DynamicConv2d, set_temperature
 from perception.models.haar import HaarDownsample, haar_dwt, haar_idwt
 from sp_motion.errors import CheckpointError, InputError
 
-torch.set_num_threads(2)
-
 N_OUTPUTS = {"basnet": 8, "specnet": 8, "specnet_lite": 8, "unet_eca": 1}
 SMALL = {"basnet": dict(width=0.125), "specnet": dict(width=0.125), "specnet_lite": {},
          "unet_eca": dict(width=0.125)}
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    # These tensors are tiny: one intra-op thread is faster than two and, on the shared 2-core
+    # machine, does not burn a second core spinning in OpenMP barriers.
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
 
 
 def small(name: str, **kw) -> torch.nn.Module:
@@ -333,3 +341,36 @@ def test_fuse_for_inference_keeps_outputs_and_cannot_be_saved(tmp_path):
     assert any(isinstance(m, torch.nn.BatchNorm2d) for m in model.stem)  # original untouched
     with pytest.raises(CheckpointError, match="fuse_for_inference"):
         save_checkpoint(fused, tmp_path / "f.pt")
+
+
+@pytest.mark.slow
+def test_lite_specnet_overfits_two_images():
+    # Sanity of the whole graph (deep supervision, refine residual, dynamic convs, BN running
+    # statistics): two synthetic images with ellipse masks must be fitted quickly, and the fit
+    # must hold in eval mode. (Two *different* images: a batch of copies makes BatchNorm's
+    # batch variance 0 at the 1/64-resolution bridge and eval mode meaningless.)
+    torch.manual_seed(0)
+    h = w = 96
+    yy, xx = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
+
+    def ellipse(cx, cy, a, b):
+        return ((((xx - cx) / a) ** 2 + ((yy - cy) / b) ** 2) < 1).float()
+
+    mask = torch.stack([ellipse(50, 40, 26, 14), ellipse(40, 60, 14, 24)])[:, None]
+    img = 0.5 * torch.randn(2, 3, h, w) + mask * torch.tensor([0.8, -0.3, 0.2])[None, :, None, None]
+    model = models.create("specnet_lite").train()
+    set_temperature(model, 1.0)
+    opt = torch.optim.Adam(model.parameters(), 3e-3)
+    losses = []
+    for _ in range(60):
+        outs = model(img)
+        loss = sum(F.binary_cross_entropy_with_logits(o, mask) for o in outs)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    model.eval()
+    with torch.no_grad():
+        mae = (torch.sigmoid(model(img)[0]) - mask).abs().mean().item()
+    assert losses[-1] < 0.4 * losses[0], losses[::10]
+    assert mae < 0.05, mae
