@@ -39,7 +39,8 @@ class DetectConfig:
     min_area: instances smaller than this many pixels are dropped (clutter, specks).
     centroid: "moments" (image moments) or "contour-mean" (seed 000 eqs. 6–7).
     window_half: half-size of the depth window at the grasp pixel (grows until
-        ``min_valid_depth`` depths are found, up to ``max_window_half``).
+        ``min_valid_depth`` depths are found, up to ``max_window_half``);
+        ``contour_window_half`` (with ≥ 3 depths) at a nearest-contour pixel.
     erode_px: mask erosion before the 3D PCA (drops mixed tuber/soil depths at the outline).
     axis3d: "centreline" (line fit to centre-line points rebuilt from chord midpoints, depth
         and the local radius), "pca" (PCA of the deprojected mask points), "endpoints"
@@ -62,6 +63,7 @@ class DetectConfig:
     split: SplitConfig = field(default_factory=SplitConfig)
     centroid: str = "moments"
     window_half: int = 3
+    contour_window_half: int = 1
     min_valid_depth: int = 5
     max_window_half: int = 24
     erode_px: int = 2
@@ -235,8 +237,11 @@ def _measure(det: Detection, depth_m: np.ndarray, camera: Camera, gray: np.ndarr
                       "use method 'nearest-contour' or 'auto'")
         return
     det.depth_valid_fraction = valid_fraction(depth_m, inst)
-    z, n, _ = window_depth(depth_m, inst, pixel, cfg.window_half, cfg.min_valid_depth,
-                           cfg.max_window_half)
+    # On the outline the surface falls away steeply: a wide window would lift the point
+    # toward the tuber's top, so the nearest-contour pixel gets a small one.
+    on_outline = det.method == "nearest-contour"
+    z, n, _ = window_depth(depth_m, inst, pixel, cfg.contour_window_half if on_outline else cfg.window_half,
+                           3 if on_outline else cfg.min_valid_depth, cfg.max_window_half)
     if not np.isfinite(z):
         det.reason = (f"no valid depth at the grasp pixel ({100 * det.depth_valid_fraction:.0f}% of "
                       f"the object's pixels have depth)")
