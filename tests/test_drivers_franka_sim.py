@@ -99,6 +99,7 @@ def test_tracking_error_abort_decelerates_along_the_path_then_stops(driver, tmp_
     assert abs(v[-1]) < 1e-6                       # came to rest ...
     assert np.max(np.abs(np.diff(v))) / 1e-3 <= driver_acc_limit() * 1.05   # ... without a jump
     assert 0.01 < cmd[-1, 0] - q0[0] < 0.59        # stopped short of the target, on the path
+    assert np.all(rep.max_sent_jerk <= sp_motion.load_robot("fr3").limits.qddd_max * 1.05)
     np.testing.assert_allclose(cmd[-1, 1:], q0[1:], atol=3e-3)   # + the blended-out start offset q_d - q
     s = _wait_still(d)              # the simulated PD settles with a ~0.1 s (sim time) constant
     assert s.mode == "Idle"
@@ -207,6 +208,7 @@ def test_full_fr3_pick_executes_grasps_and_lifts(sim, driver, tmp_path):
     assert rep.final_error_max <= 5e-3
     assert 0 < rep.max_tracking_error < threshold
     assert np.all(rep.max_commanded_jerk <= driver.robot.limits.qddd_max)
+    assert np.all(rep.max_sent_jerk <= driver.robot.limits.qddd_max * 1.05)   # incl. start blend, holds
     # log: one row per cycle, commanded vs measured
     log = np.genfromtxt(tmp_path / "pick.csv", delimiter=",", names=True)
     assert len(log) == rep.n_cycles > plan.duration * 1000

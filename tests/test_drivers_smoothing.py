@@ -187,20 +187,23 @@ def test_report_statistics_and_csv(tmp_path, fr3, pick_like):
     log[50, 0] += 0.004                        # one slow cycle
     log[:, 0] = np.maximum.accumulate(log[:, 0])
     log[:, 1] = np.arange(n) * 1e-3
-    log[120:, 1] += 2e-3                       # two missed robot periods
-    log[:, 3:10] = cmd.q[:n]
-    log[:, 10:17] = cmd.q[:n] + 0.002          # measured
-    log[:, 17:24] = cmd.q[:n]                  # q_d
+    log[120:, 1] += 2e-3                       # two missed robot periods: the command skips ahead
+    sent = cmd.q[np.rint(log[:, 1] / DT).astype(int)]
+    log[:, 3:10] = sent
+    log[:, 10:17] = sent + 0.002               # measured
+    log[:, 17:24] = sent                       # q_d
     rep = ExecutionReport.from_log(log, robot_ip="x", joint_names=fr3.joint_names, status="success", message="",
-                                   q_final_plan=cmd.q[n - 1], commands=cmd)
+                                   q_final_plan=sent[-1], commands=cmd)
     np.testing.assert_allclose(rep.tracking_error_max, 0.002)
     np.testing.assert_allclose(rep.tracking_error_rms, 0.002)
     np.testing.assert_allclose(rep.final_error, 0.002)
     assert rep.missed_cycles == 2
+    # the skipped periods are on the robot clock: the commands sent are still smooth there
+    assert np.all(rep.max_sent_jerk <= fr3.limits.qddd_max)
     assert rep.period_max_ms == pytest.approx(5.0, abs=1e-6)
     assert "fr3_joint7" in rep.summary()
     path = rep.write_csv(tmp_path / "log.csv")
     data = np.genfromtxt(path, delimiter=",", names=True)
     assert len(data) == n
-    np.testing.assert_allclose(data["q_cmd_fr3_joint4"], cmd.q[:n, 3])
+    np.testing.assert_allclose(data["q_cmd_fr3_joint4"], sent[:, 3])
     np.testing.assert_allclose(data["q_fr3_joint4"] - data["q_d_fr3_joint4"], 0.002, atol=1e-12)

@@ -60,6 +60,7 @@ class ExecutionReport:
     period_max_ms: float
     missed_cycles: int
     max_commanded_jerk: np.ndarray
+    max_sent_jerk: np.ndarray
     smoothing_window: float
     stretch: float
     gripper: list[GripperEventReport] = field(default_factory=list)
@@ -95,7 +96,9 @@ class ExecutionReport:
             steps = np.rint(np.diff(t_robot) / robot_dt).astype(int)
             missed = int(np.sum(np.maximum(steps - 1, 0)))
             wall = float(log[-1, LOG_T_WALL] - log[0, LOG_T_WALL])
+            sent_jerk = _jerk(q_cmd, t_robot)
         else:
+            sent_jerk = np.zeros(nq)
             e_max = e_rms = np.zeros(nq)
             final = np.full(nq, np.nan)
             periods = np.zeros(0)
@@ -106,7 +109,7 @@ class ExecutionReport:
                    period_mean_ms=float(np.mean(periods)) if periods.size else float("nan"),
                    period_p99_ms=float(np.percentile(periods, 99)) if periods.size else float("nan"),
                    period_max_ms=float(np.max(periods)) if periods.size else float("nan"),
-                   missed_cycles=missed, max_commanded_jerk=commands.max_jerk,
+                   missed_cycles=missed, max_commanded_jerk=commands.max_jerk, max_sent_jerk=sent_jerk,
                    smoothing_window=commands.window, stretch=commands.stretch,
                    gripper=list(gripper), log=log)
 
@@ -145,11 +148,12 @@ class ExecutionReport:
                  f"cycle period: mean {self.period_mean_ms:.3f} ms  p99 {self.period_p99_ms:.3f} ms  "
                  f"max {self.period_max_ms:.3f} ms",
                  f"smoothing: window {self.smoothing_window * 1e3:.0f} ms, stretch {self.stretch:.3f}",
-                 f"{'joint':<14}{'track max':>11}{'track rms':>11}{'final':>11}{'jerk max':>11}",
-                 f"{'':<14}{'(mrad)':>11}{'(mrad)':>11}{'(mrad)':>11}{'(rad/s³)':>11}"]
+                 f"{'joint':<14}{'track max':>11}{'track rms':>11}{'final':>11}{'jerk plan':>11}{'jerk sent':>11}",
+                 f"{'':<14}{'(mrad)':>11}{'(mrad)':>11}{'(mrad)':>11}{'(rad/s³)':>11}{'(rad/s³)':>11}"]
         for j, n in enumerate(self.joint_names):
             lines.append(f"{n:<14}{self.tracking_error_max[j] * 1e3:>11.2f}{self.tracking_error_rms[j] * 1e3:>11.2f}"
-                         f"{self.final_error[j] * 1e3:>11.2f}{self.max_commanded_jerk[j]:>11.0f}")
+                         f"{self.final_error[j] * 1e3:>11.2f}{self.max_commanded_jerk[j]:>11.0f}"
+                         f"{self.max_sent_jerk[j]:>11.0f}")
         for g in self.gripper:
             res = "ok" if g.success else ("FAILED" if g.success is not None else "not run")
             width = f", width after {g.width_after * 1e3:.1f} mm" if g.width_after is not None else ""
@@ -158,6 +162,24 @@ class ExecutionReport:
         if self.log_path:
             lines.append(f"log: {self.log_path}")
         return "\n".join(lines)
+
+
+def _jerk(q: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Max |third derivative| per joint of commands ``q`` sent at robot times ``t`` (s).
+
+    Finite differences over the robot's clock, so a missed cycle (2 ms between commands) is
+    not mistaken for a jump; includes what was made at run time (start blend, stop).
+    """
+    keep = np.concatenate(([True], np.diff(t) > 0))
+    q, t = q[keep], t[keep]
+    if len(t) < 4:
+        return np.zeros(q.shape[1])
+    v = np.diff(q, axis=0) / np.diff(t)[:, None]
+    tv = 0.5 * (t[1:] + t[:-1])
+    a = np.diff(v, axis=0) / np.diff(tv)[:, None]
+    ta = 0.5 * (tv[1:] + tv[:-1])
+    j = np.diff(a, axis=0) / np.diff(ta)[:, None]
+    return np.max(np.abs(j), axis=0)
 
 
 def _split(log: np.ndarray, nq: int):
