@@ -8,7 +8,9 @@ Differences to BASNet, all switches of :class:`~perception.models.basnet.BASNet`
   its transition convs (input conv and bridge conv).
 
 ``specnet_lite`` is the CPU variant the project trains and ships: width 0.125, stem_stride 2
-(the network runs at half resolution; outputs are still resized to the input size).
+(the network runs at half resolution; outputs are still resized to the input size):
+1.72 M parameters (6.9 MB fp32), 0.40 GMACs at 224², 2.07 GMACs at 512². Full width:
+109 M parameters (BASNet 87 M; the K=4 dynamic bridge holds 4 kernel banks), 98 GMACs at 224².
 """
 
 from __future__ import annotations
