@@ -219,7 +219,13 @@ def _sizes(det: Detection, depth_m: np.ndarray, camera: Camera, z: float,
                        cfg.max_window_half)[0]
     z_w = z_w if np.isfinite(z_w) else z
     half_w = inst.width_px / 2
-    det.width_m = metric_width(camera, inst.widest - half_w * perp, inst.widest + half_w * perp, z_w)
+    wa, wb = inst.widest - half_w * perp, inst.widest + half_w * perp
+    # The chord ⟂ axis through the widest place is W itself where the inscribed disc is too
+    # small for it (a compact, lemon-shaped outline curves faster than a circle of radius W/2).
+    chord = cross_section(inst, inst.widest, a2)
+    if chord is not None and np.linalg.norm(chord[1] - chord[0]) > inst.width_px:
+        wa, wb = chord
+    det.width_m = metric_width(camera, wa, wb, z_w)
     det.section_px = cross_section(inst, pixel, a2)
     if det.section_px is not None:
         det.grasp_width_m = metric_width(camera, det.section_px[0], det.section_px[1], z)
