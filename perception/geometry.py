@@ -18,7 +18,7 @@ from sp_motion.errors import ImageError
 
 @dataclass
 class SplitConfig:
-    """Splitting of touching tubers (distance transform + marker watershed).
+    """Splitting of touching tubers in 2D (distance-transform cores, nearest-core assignment).
 
     Two lobes are split when the neck between them is thinner than ``neck_ratio`` × the
     inscribed radius of each lobe; lobes with an inscribed radius below ``min_radius_px`` are
@@ -303,7 +303,8 @@ def cross_section(inst: Instance2D, pixel: np.ndarray, axis: np.ndarray,
     if inside[-1]:
         ends = np.r_[ends, ts.size - 1]
     mid = ts.size // 2
-    gaps = np.where((starts <= mid) & (ends >= mid), 0, np.minimum(abs(starts - mid), abs(ends - mid)))
+    gaps = np.where((starts <= mid) & (ends >= mid), 0,
+                    np.minimum(abs(starts - mid), abs(ends - mid)))
     i0 = int(np.argmin(gaps))
     # Transitions lie half a step beyond the last inside sample.
     t0, t1 = ts[starts[i0]] - step / 2, ts[ends[i0]] + step / 2
@@ -311,12 +312,14 @@ def cross_section(inst: Instance2D, pixel: np.ndarray, axis: np.ndarray,
 
 
 def hough_axis(inst: Instance2D, gray: np.ndarray | None = None, canny: tuple[int, int] = (50, 150),
-               min_length_frac: float = 0.2, max_gap: int = 5) -> np.ndarray | None:
+               min_length_frac: float = 0.1, max_gap: int = 3) -> np.ndarray | None:
     """Main direction (du, dv) from Canny + probabilistic Hough, longest segment (seed 001 §3.2).
 
     Edges come from the instance mask's ROI by default; with ``gray`` the image's own Canny
     edges are used, kept only in a band around this instance's outline (soil texture and
-    neighbouring tubers would otherwise give the longest lines). None if no segment is found.
+    neighbouring tubers would otherwise give the longest lines). Segments must be at least
+    ``min_length_frac`` × the tuber's length: a curved outline has only short straight runs
+    (at 0.2 a third of drawn ellipses had none). None if no segment is found.
     """
     pad = max_gap + 2
     x, y, w, h = inst.bbox
