@@ -13,6 +13,7 @@ use a lenient ``WATCHDOG``; the 100 ms watchdog itself is tested in test_drivers
 import json
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -20,7 +21,8 @@ import pytest
 
 import sp_motion
 from sp_motion.drivers import ExecutionOptions, FrankaDriver, execute_plan
-from sp_motion.errors import ExecutionRefusedError, GripperError, RobotConnectionError, TrackingError
+from sp_motion.drivers.franka_worker import C_CYCLE
+from sp_motion.errors import DriverError, ExecutionRefusedError, GripperError, RobotConnectionError, TrackingError
 from franky_sim_server import FrankySim, free_loopback_address, joint_plan_dict, write_json
 
 pytestmark = pytest.mark.sim
@@ -105,6 +107,30 @@ def test_tracking_error_abort_decelerates_along_the_path_then_stops(driver, tmp_
     assert s.mode == "Idle"
     np.testing.assert_allclose(s.q_d, cmd[-1], atol=1e-9)     # it holds the last (rest) command
     assert np.max(np.abs(s.q - cmd[-1])) < 5e-3
+
+
+def test_stop_request_decelerates_and_skips_later_gripper_events(driver, tmp_path):
+    q0 = driver.state().q
+    width0 = driver.gripper_state().width
+    q1 = q0 + np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.4])
+    path = write_json(joint_plan_dict([q0, q1, q0], velocity_scaling=0.5,
+                                      gripper=[("transfer", "end", "close", 0.03)]), tmp_path / "stop.json")
+
+    def stop_soon():
+        while driver._ctrl[C_CYCLE] < 150:
+            time.sleep(0.001)
+        driver.stop()
+
+    threading.Thread(target=stop_soon, daemon=True).start()
+    with pytest.raises(DriverError, match="stop requested") as exc:
+        driver.execute(path, ExecutionOptions(watchdog_timeout=WATCHDOG))
+    rep = exc.value.report
+    cmd = rep.log[:, 3:10]
+    assert abs(cmd[-1, 6] - cmd[-2, 6]) < 1e-9                  # at rest ...
+    assert q0[6] + 0.01 < cmd[-1, 6] <= q1[6] + 1e-9            # ... on the way, not past q1
+    (close,) = rep.gripper
+    assert close.success is None and "not run" in close.message
+    assert driver.gripper_state().width == pytest.approx(width0, abs=1e-3)   # the close never started
 
 
 def _wait_still(d, timeout: float = 15.0, dq_max: float = 0.005):

@@ -143,8 +143,10 @@ def test_command_guard_per_command(fr3):
     g = CommandGuard(fr3.limits)
     q = np.array([0.0, 0.0, 0.0, -1.57, 0.0, 1.57, 0.785])
     assert g.check(q, 0.0) is None
-    for k in range(1, 200):                                   # 5 rad/s² from rest: fine
-        assert g.check(q + 0.5 * 5.0 * (k * DT) ** 2, DT) is None
+    for k in range(1, 200):                                   # 9 rad/s² from rest: fine ...
+        assert g.check(q + 0.5 * 9.0 * (k * DT) ** 2, DT) is None
+    for k in range(201, 300):                                 # ... also after a missed cycle (2 ms)
+        assert g.check(q + 0.5 * 9.0 * (k * DT) ** 2, 2 * DT if k == 201 else DT) is None
     g.reset(q)
     assert "acceleration" in g.check(q + np.array([0.001, 0, 0, 0, 0, 0, 0]), DT)
     g.reset(q)

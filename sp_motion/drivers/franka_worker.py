@@ -23,7 +23,7 @@ from multiprocessing.connection import Connection
 
 import numpy as np
 
-C_HEARTBEAT, C_CYCLE, C_CLOCK, C_PHASE, C_ABORT, C_GRIP_DONE, C_GRIP_FAIL, C_HOLD = range(8)
+C_HEARTBEAT, C_CYCLE, C_CLOCK, C_PHASE, C_ABORT, C_GRIP_DONE, C_GRIP_FAIL, C_HOLD, C_STOPPING = range(9)
 CTRL_SIZE = 16
 PHASE_IDLE, PHASE_STARTING, PHASE_STREAMING, PHASE_DONE = 0.0, 1.0, 2.0, 3.0
 
@@ -117,6 +117,7 @@ def _stream(pf, robot, job: dict, ctrl: np.ndarray) -> tuple:
 
     Q = np.asarray(job["q"], float)
     Q_rest = np.asarray(job["rest"], bool)
+    rest_idx = np.flatnonzero(Q_rest)
     n, nq = Q.shape
     dt = float(job["dt"])
     limits = JointLimits(**job["limits"])
@@ -131,6 +132,8 @@ def _stream(pf, robot, job: dict, ctrl: np.ndarray) -> tuple:
     ctrl[C_CYCLE] = 0
     ctrl[C_CLOCK] = 0.0
     ctrl[C_HOLD] = 0.0
+    ctrl[C_STOPPING] = 0.0
+    u_stop = n - 1.0
     info = {"reason": "", "message": "", "cycles": 0}
 
     def vel_at(u):
@@ -198,8 +201,12 @@ def _stream(pf, robot, job: dict, ctrl: np.ndarray) -> tuple:
                         why = ("stopped", "stop requested")
                     if why is not None:
                         info.update(reason=why[0], message=why[1])
+                        ctrl[C_STOPPING] = 1.0   # the gripper starts no new event from here
                         stop = StopProfile(vel_at(u) * speed, limits)
                         stop_tau = 0.0
+                        # never run past the next rest point (e.g. the grasp) while stopping
+                        later = rest_idx[rest_idx >= int(np.ceil(u))]
+                        u_stop = float(later[0]) if later.size else n - 1.0
                         if ctrl[C_HOLD] > 0 or Q_rest[min(int(u), n - 1)]:
                             speed = 0.0          # already at rest (e.g. holding for the gripper): stop here
                 # -- gripper events at rest points: hold until the gripper is done
@@ -215,6 +222,7 @@ def _stream(pf, robot, job: dict, ctrl: np.ndarray) -> tuple:
                                 info.update(reason="gripper", message="grasp failed (gripper did not "
                                                                       "hold the object); stopped at rest")
                                 stop, speed = StopProfile(np.zeros(nq), limits), 0.0
+                                ctrl[C_STOPPING] = 1.0
                             next_block += 1
                             hold_since = None
                         else:
@@ -224,12 +232,15 @@ def _stream(pf, robot, job: dict, ctrl: np.ndarray) -> tuple:
                                 info.update(reason="gripper", message=f"gripper did not finish within "
                                                                       f"{grip_timeout:.1f} s; stopped at rest")
                                 stop, speed = StopProfile(np.zeros(nq), limits), 0.0
+                                ctrl[C_STOPPING] = 1.0
                 ctrl[C_HOLD] = 1.0 if holding else 0.0
                 if stop is not None and speed > 0.0:
                     for _ in range(max(steps, 0)):
                         stop_tau += dt
                         speed = stop.factor(stop_tau)
-                        u = min(u + speed, n - 1.0)
+                        u = min(u + speed, u_stop)
+                    if u >= u_stop:
+                        speed = 0.0              # reached a rest point of the path: stopped
                 else:
                     u = min(u + steps, n - 1.0)
             ctrl[C_CLOCK] = u * dt
@@ -243,7 +254,8 @@ def _stream(pf, robot, job: dict, ctrl: np.ndarray) -> tuple:
                 # never send a command outside the limits: repeat the last one and finish
                 q_cmd = last_cmd if last_cmd is not None else q_d
                 finished = True
-                info.update(reason="limit", message=f"{bad} at t = {u * dt:.3f} s; stopped")
+                info.update(reason="limit", message=f"{bad} at t = {u * dt:.3f} s (cycle {k}, robot period "
+                                                    f"{el * 1e3:.0f} ms); stopped")
             cmd = pf.JointPositions(list(q_cmd))
             cmd.motion_finished = bool(finished)
             ctl.writeOnce(cmd)
@@ -295,9 +307,9 @@ def _run_schedule(gripper, events: list[dict], ctrl: np.ndarray) -> list[dict]:
     results = []   # the parent reset C_GRIP_DONE / C_GRIP_FAIL / C_CLOCK / C_PHASE before dispatch
     for i, ev in enumerate(events):
         res = dict(ev)
-        while ctrl[C_CLOCK] < ev["exec_time"] - 1e-9:
-            if ctrl[C_PHASE] == PHASE_DONE and ctrl[C_CYCLE] > 0:
-                res["message"] = "not run: the motion ended before its time"
+        while ctrl[C_CLOCK] < ev["exec_time"] - 1e-9 or ctrl[C_STOPPING] > 0:
+            if ctrl[C_STOPPING] > 0 or (ctrl[C_PHASE] == PHASE_DONE and ctrl[C_CYCLE] > 0):
+                res["message"] = "not run: the motion stopped before its time"
                 results.append(res)
                 break
             time.sleep(0.001)

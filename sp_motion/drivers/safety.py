@@ -112,9 +112,10 @@ class CommandGuard:
         self._q = None
         self._v = None
 
-    def reset(self, q, v=None) -> None:
+    def reset(self, q, v=None, elapsed: float = 1e-3) -> None:
         self._q = np.array(q, float)
         self._v = np.zeros_like(self._q) if v is None else np.array(v, float)
+        self._elapsed = float(elapsed)
 
     def check(self, q, elapsed: float) -> str | None:
         """None if ``q`` may be sent ``elapsed`` s after the previous command, else the reason."""
@@ -122,18 +123,22 @@ class CommandGuard:
         if np.any(q < self.q_min) or np.any(q > self.q_max):
             j = int(np.argmax(np.maximum(self.q_min - q, q - self.q_max)))
             return f"command leaves the position limits of joint {j + 1} ({q[j]:.4f} rad)"
-        if self._q is None or elapsed <= 0:
+        if self._q is None:
             self.reset(q)
             return None
+        if elapsed <= 0:     # no robot time passed (first cycle): the command must not change
+            return None if np.array_equal(q, self._q) else "command changed within one robot period"
         v = (q - self._q) / elapsed
-        a = (v - self._v) / elapsed
+        # the two velocities are means over the last two periods: their centres are half of
+        # each apart (a missed cycle makes one period 2 ms)
+        a = (v - self._v) / (0.5 * (elapsed + self._elapsed))
         if np.any(np.abs(v) > self.v_max):
             j = int(np.argmax(np.abs(v) / self.v_max))
             return f"command velocity {v[j]:.3f} rad/s of joint {j + 1} exceeds its limit"
         if np.any(np.abs(a) > self.a_max):
             j = int(np.argmax(np.abs(a) / self.a_max))
             return f"command acceleration {a[j]:.2f} rad/s² of joint {j + 1} exceeds its limit"
-        self._q, self._v = q, v
+        self._q, self._v, self._elapsed = q, v, elapsed
         return None
 
 

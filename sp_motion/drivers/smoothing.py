@@ -143,16 +143,15 @@ def _derivative(q: np.ndarray, dt: float, order: int) -> np.ndarray:
     return d
 
 
-def _rest_point(t: float, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, lo: float, hi: float):
-    """Where a constant-acceleration motion through (t, q, qd, qdd) has zero velocity.
+def _rest_time(t: float, qd: np.ndarray, qdd: np.ndarray, lo: float, hi: float) -> float:
+    """When a motion with velocity ``qd`` and acceleration ``qdd`` at time ``t`` is at rest.
 
-    τ minimises |qd + qdd·τ| (least squares over joints); the instant is clamped to [lo, hi]
-    (the neighbouring samples) and q extrapolated with the same acceleration.
+    τ minimises |qd + qdd·τ| (least squares over joints), clamped to [lo, hi] (the neighbouring
+    samples): where between two samples a motion departs from or arrives at a rest sample.
     """
     den = float(qdd @ qdd)
     tau = -float(qd @ qdd) / den if den > 0 else 0.0
-    tau = float(np.clip(tau, lo - t, hi - t))
-    return t + tau, q + qd * tau + 0.5 * qdd * tau * tau
+    return t + float(np.clip(tau, lo - t, hi - t))
 
 
 def split_at_rests(t, q, qd, qdd, limits: JointLimits) -> tuple[list[_Piece], list[tuple[float, float]]]:
@@ -160,8 +159,9 @@ def split_at_rests(t, q, qd, qdd, limits: JointLimits) -> tuple[list[_Piece], li
 
     Rest samples have |qd| = 0 (1e-9 of qd_max). A moving sample whose normalised speed is a
     local minimum below what one sample period of acceleration gives lies within one period of
-    a rest instant that falls between samples (a segment switch) and stands for it. Each rest instant becomes a mark
-    between two samples; pieces run between marks, dwells between an arrival and a departure.
+    a rest instant that falls between samples (a segment switch) and stands for it. Each rest
+    instant becomes a mark between two samples; pieces run between marks, dwells between an
+    arrival and a departure.
     Raises ExecutionRefusedError when the plan does not start and end at rest.
     """
     t = np.asarray(t, float)
@@ -181,11 +181,9 @@ def split_at_rests(t, q, qd, qdd, limits: JointLimits) -> tuple[list[_Piece], li
     marks: dict[int, tuple[float, np.ndarray]] = {}   # between sample i and i+1 -> (t*, q*)
     for i in range(n - 1):
         if rest[i] and not rest[i + 1]:                  # departure
-            t_dep, _ = _rest_point(t[i + 1], q[i + 1], qd[i + 1], qdd[i + 1], t[i], t[i + 1])
-            marks[i] = (t_dep, q[i].copy())
+            marks[i] = (_rest_time(t[i + 1], qd[i + 1], qdd[i + 1], t[i], t[i + 1]), q[i].copy())
         elif not rest[i] and rest[i + 1]:                # arrival
-            t_arr, _ = _rest_point(t[i], q[i], qd[i], qdd[i], t[i], t[i + 1])
-            marks[i] = (t_arr, q[i + 1].copy())
+            marks[i] = (_rest_time(t[i], qd[i], qdd[i], t[i], t[i + 1]), q[i + 1].copy())
     for j in range(1, n - 1):
         if rest[j - 1] or rest[j] or rest[j + 1]:
             continue
