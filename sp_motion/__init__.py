@@ -16,6 +16,11 @@ _LAZY = {
     "PickPlan": ("sp_motion.plan", "PickPlan"),
     "PlanConfig": ("sp_motion.plan", "PlanConfig"),
     "Trajectory": ("sp_motion.trajectory", "Trajectory"),
+    "JointLimits": ("sp_motion.limits", "JointLimits"),
+    "time_path": ("sp_motion.timing", "time_path"),
+    "validate_trajectory": ("sp_motion.validate", "validate_trajectory"),
+    "read_plan_json": ("sp_motion.export", "read_plan_json"),
+    "PlanFile": ("sp_motion.export", "PlanFile"),
 }
 
 
