@@ -64,29 +64,25 @@ def test_fk_matches_placo():
         np.testing.assert_allclose(T, r.fk(q).homogeneous, atol=1e-9)
 
 
-def test_unknown_robot_and_bad_yaml(tmp_path):
+def test_unknown_robot():
     with pytest.raises(UnknownRobotError, match="unknown robot 'kuka'"):
         load_robot("kuka")
     with pytest.raises(UnknownRobotError):
-        load_robot(tmp_path / "missing.yaml")
-    src = (load_robot("panda").yaml_path).read_text()
+        load_robot("/nonexistent/robot.yaml")
+
+
+@pytest.mark.parametrize("old, new, message", [
+    ("qdd_max:  [15.0, 7.5,", "qdd_max:  [15.0,", "qdd_max"),
+    ("q_home: [0.0, -0.785398, 0.0, -2.356194", "q_home: [0.0, -0.785398, 0.0, 0.0", "q_home is outside"),
+    ("panda_joint7]", "panda_joint9]", "panda_joint9"),
+    ("\nq_home:", "\nq_hmoe: [0, 0]\nq_home:", r"unknown keys \['q_hmoe'\]"),
+    ("max_opening: 0.08", "max_opening: -0.08", "gripper.max_opening must be a positive"),
+    ("flange_frame: panda_link8", "flange_frame: panda_link99", "flange_frame 'panda_link99'"),
+])
+def test_bad_yaml_names_the_problem(tmp_path, old, new, message):
+    src = load_robot("panda").yaml_path.read_text()
+    assert old in src
     bad = tmp_path / "bad.yaml"
-    bad.write_text(src.replace("qdd_max:  [15.0, 7.5,", "qdd_max:  [15.0,"))
-    with pytest.raises(RobotModelError, match="qdd_max"):
+    bad.write_text(src.replace(old, new, 1))
+    with pytest.raises(RobotModelError, match=message):
         load_robot(bad)
-    bad2 = tmp_path / "bad2.yaml"
-    bad2.write_text(src.replace("q_home: [0.0, -0.785398, 0.0, -2.356194", "q_home: [0.0, -0.785398, 0.0, 0.0"))
-    with pytest.raises(RobotModelError, match="q_home is outside"):
-        load_robot(bad2)
-    bad3 = tmp_path / "bad3.yaml"
-    bad3.write_text(src.replace("panda_joint7]", "panda_joint9]"))
-    with pytest.raises(RobotModelError, match="panda_joint9"):
-        load_robot(bad3)
-    bad4 = tmp_path / "bad4.yaml"
-    bad4.write_text(src + "\nq_hmoe: [0, 0]\n")
-    with pytest.raises(RobotModelError, match="unknown keys \\['q_hmoe'\\]"):
-        load_robot(bad4)
-    bad5 = tmp_path / "bad5.yaml"
-    bad5.write_text(src.replace("max_opening: 0.08", "max_opening: -0.08"))
-    with pytest.raises(RobotModelError, match="gripper.max_opening must be a positive"):
-        load_robot(bad5)
