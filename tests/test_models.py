@@ -332,8 +332,7 @@ def test_fuse_for_inference_keeps_outputs_and_cannot_be_saved(tmp_path):
                 m.running_var.uniform_(0.5, 2.0)
                 m.weight.uniform_(0.5, 1.5)
     fused = models.fuse_for_inference(model)
-    n_bn = sum(isinstance(m, torch.nn.BatchNorm2d) for m in fused.modules())
-    assert n_bn == 4  # only the BNs after the dynamic convs (3 bridge + RRM bridge) stay
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fused.modules())
     x = torch.randn(1, 3, 50, 61)
     with torch.no_grad():
         for a, b in zip(model(x), fused(x)):

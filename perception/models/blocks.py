@@ -98,14 +98,23 @@ def fuse_for_inference(model: nn.Module) -> nn.Module:
     Same outputs (up to float rounding) at lower CPU cost; for inference only: the copy's
     state_dict differs, so it cannot be saved as a checkpoint (``model.fused`` is True).
     Folds the pairs inside ``ConvBNReLU`` / any ``nn.Sequential`` and BasicBlock's bn1/bn2.
+    A BatchNorm after a DynamicConv2d is folded into each of its K kernels: exact, because
+    Σ π_k = 1 makes BN(Σ π_k W_k * x + Σ π_k b_k) = Σ π_k (s W_k) * x + Σ π_k (s (b_k − μ) + β).
     """
+    from .dynamic_conv import DynamicConv2d
+
     fused = copy.deepcopy(model).eval()
     for module in fused.modules():
         if isinstance(module, nn.Sequential):
             for i in range(len(module) - 1):
                 conv, bn = module[i], module[i + 1]
-                if type(conv) is nn.Conv2d and isinstance(bn, nn.BatchNorm2d):
+                if not isinstance(bn, nn.BatchNorm2d):
+                    continue
+                if type(conv) is nn.Conv2d:
                     module[i] = fuse_conv_bn_eval(conv, bn)
+                    module[i + 1] = nn.Identity()
+                elif isinstance(conv, DynamicConv2d):
+                    _fold_bn_into_dynamic(conv, bn)
                     module[i + 1] = nn.Identity()
         if isinstance(module, BasicBlock):
             module.conv1 = fuse_conv_bn_eval(module.conv1, module.bn1)
@@ -113,3 +122,14 @@ def fuse_for_inference(model: nn.Module) -> nn.Module:
             module.bn1, module.bn2 = nn.Identity(), nn.Identity()
     fused.fused = True
     return fused
+
+
+@torch.no_grad()
+def _fold_bn_into_dynamic(conv: nn.Module, bn: nn.BatchNorm2d) -> None:
+    scale = (bn.weight if bn.affine else torch.ones_like(bn.running_var)) / torch.sqrt(
+        bn.running_var + bn.eps)
+    shift = bn.bias if bn.affine else torch.zeros_like(bn.running_mean)
+    if conv.bias is None:
+        conv.bias = nn.Parameter(conv.weight.new_zeros(conv.num_kernels, conv.out_ch))
+    conv.weight.mul_(scale[None, :, None, None, None])
+    conv.bias.copy_((conv.bias - bn.running_mean[None]) * scale[None] + shift[None])
