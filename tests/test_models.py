@@ -84,6 +84,14 @@ def test_full_width_structure_on_meta_device(name, size):
     assert [tuple(o.shape) for o in outs] == [(1, 1, *size)] * N_OUTPUTS[name]
 
 
+def test_full_width_specnet_computes_on_a_small_odd_input():
+    model = models.create("specnet", width=1.0).eval()
+    with torch.no_grad():
+        outs = model(torch.randn(1, 3, 64, 77))
+    assert len(outs) == 8 and all(o.shape == (1, 1, 64, 77) and torch.isfinite(o).all()
+                                  for o in outs)
+
+
 def test_full_basnet_has_87m_parameters_and_paper_channels():
     with torch.device("meta"):
         basnet = models.create("basnet", width=1.0)
