@@ -16,7 +16,8 @@ best frame rate with 1 thread; Conv+BN pairs are folded first (``fuse_for_infere
 deployment path; ``--no-fuse`` to time the training graph). CPU timings
 of configs above ``--cpu-max-gmacs`` are skipped (they take minutes on 2 cores). CUDA (when
 available): fp32 (TF32 allowed) and bf16 autocast, channels_last, cudnn.benchmark, synchronised
-timing. The table header names the machine (CPU model, cores, load average, torch, GPU).
+timing (this path has only been exercised on CPU tensors so far: no GPU was available when it
+was written). The table header names the machine (CPU model, cores, load average, torch, GPU).
 """
 
 from __future__ import annotations
