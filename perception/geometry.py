@@ -29,7 +29,7 @@ class SplitConfig:
     enabled: bool = True
     neck_ratio: float = 0.6
     min_radius_px: float = 4.0
-    levels: int = 10
+    levels: int = 6
     min_notch_px: float = 3.0
 
 
