@@ -48,15 +48,41 @@ def ten_second_plan(q0: np.ndarray, tmp: Path) -> Path:
     return write_json(d, tmp / "ten_seconds.json")
 
 
+def bare_loop(host: str, q_cmd: np.ndarray) -> np.ndarray:
+    """Baseline: the same commands through a bare pylibfranka loop in this process (no checks,
+    no helper process, no log); returns the wall periods (ms)."""
+    import pylibfranka as pf
+
+    robot = pf.Robot(host, pf.RealtimeConfig.kIgnore)
+    ctl = robot.start_joint_position_control(pf.ControllerMode.JointImpedance)
+    stamps, i = [], 0
+    while True:
+        _, period = ctl.readOnce()
+        stamps.append(time.perf_counter())
+        i = min(i + int(round(period.to_sec() * 1e3)), len(q_cmd) - 1)
+        cmd = pf.JointPositions(list(q_cmd[i]))
+        cmd.motion_finished = i == len(q_cmd) - 1
+        ctl.writeOnce(cmd)
+        if cmd.motion_finished:
+            break
+    del ctl, robot
+    return np.diff(stamps) * 1e3
+
+
 def timing_run(tmp: Path, watchdog: float):
-    with FrankySim() as sim, FrankaDriver(sim.host, gripper=False) as d:
-        path = ten_second_plan(d.state().q, tmp)
-        t0 = time.perf_counter()
-        rep = d.execute(path, ExecutionOptions(watchdog_timeout=watchdog, max_tracking_error=0.5,
-                                               settle_time=0.2, log_path=str(tmp / "stream.csv")))
-        wall = time.perf_counter() - t0
+    with FrankySim() as sim:
+        with FrankaDriver(sim.host, gripper=False) as d:
+            path = ten_second_plan(d.state().q, tmp)
+            program = d.prepare(path)
+        base = bare_loop(sim.host, program.q)
+        time.sleep(1.0)     # let the simulated arm settle back at the start
+        with FrankaDriver(sim.host, gripper=False) as d:
+            t0 = time.perf_counter()
+            rep = d.execute(path, ExecutionOptions(watchdog_timeout=watchdog, max_tracking_error=0.5, settle_time=0.2,
+                                                   start_tolerance=0.01, log_path=str(tmp / "stream.csv")))
+            wall = time.perf_counter() - t0
     periods = np.diff(rep.log[:, 0]) * 1e3
-    return rep, periods, wall
+    return rep, periods, wall, base
 
 
 def fault_latency(tmp: Path, how: str) -> tuple[float, str]:
@@ -93,15 +119,21 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as td:
         tmp = Path(td)
         print("\n10 s FR3 joint plan streamed at 1 kHz to franky-sim (FrankaDriver, JointImpedance)")
-        print(f"{'run':>3} {'cycles':>7} {'commanded s':>11} {'wall s':>7} {'mean ms':>8} {'p50 ms':>7} "
+        print("(bare = the same commands through a bare pylibfranka loop, same simulator, same run)")
+        print(f"{'run':>3} {'loop':>7} {'cycles':>7} {'wall s':>7} {'mean ms':>8} {'p50 ms':>7} "
               f"{'p99 ms':>7} {'max ms':>7} {'>2 ms %':>8} {'missed':>6} {'track max mrad':>14} "
               f"{'final mrad':>10} {'jerk max':>9}")
         for r in range(a.runs):
-            rep, per, wall = timing_run(tmp, a.watchdog)
-            print(f"{r:>3} {rep.n_cycles:>7} {rep.commanded_duration:>11.3f} {wall:>7.2f} {per.mean():>8.3f} "
+            rep, per, wall, base = timing_run(tmp, a.watchdog)
+            print(f"{r:>3} {'bare':>7} {len(base) + 1:>7} {base.sum() / 1e3:>7.2f} {base.mean():>8.3f} "
+                  f"{np.median(base):>7.3f} {np.percentile(base, 99):>7.3f} {base.max():>7.1f} "
+                  f"{100 * np.mean(base > 2.0):>8.2f} {'':>6} {'':>14} {'':>10} {'':>9}")
+            print(f"{r:>3} {'driver':>7} {rep.n_cycles:>7} {wall:>7.2f} {per.mean():>8.3f} "
                   f"{np.median(per):>7.3f} {np.percentile(per, 99):>7.3f} {per.max():>7.1f} "
                   f"{100 * np.mean(per > 2.0):>8.2f} {rep.missed_cycles:>6} {rep.max_tracking_error * 1e3:>14.1f} "
-                  f"{rep.final_error_max * 1e3:>10.2f} {np.max(rep.max_commanded_jerk):>9.0f}")
+                  f"{rep.final_error_max * 1e3:>10.2f} {np.max(rep.max_sent_jerk):>9.0f}")
+            print(f"    commanded duration {rep.commanded_duration:.3f} s (plan + {rep.smoothing_window * 1e3:.0f} ms "
+                  f"filter per piece), jerk = max sent (rad/s³)")
         if a.faults:
             print("\nfault detection latency (default watchdog 80 ms; simulator interrupted after 300 cycles)")
             print(f"{'fault':>8} {'try':>3} {'latency ms':>10}  error")
