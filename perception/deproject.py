@@ -237,11 +237,35 @@ def cut_at_depth_steps(binary: np.ndarray, depth_m: np.ndarray, jump_m: float = 
 
     A tuber's outline is where its surface turns vertical, so the depth jumps by more than
     ``jump_m`` between neighbouring pixels there — also where it touches another tuber or lies
-    on one, which a 2D mask alone cannot show. The mask minus those jump pixels falls apart
+    on one, which a 2D mask alone cannot show. Two tubers side by side touch at their flanks
+    without a step: there the surface folds into a crease (depth locally deeper by more than
+    ``crease_m`` than 3 px away on both sides). The mask minus jumps and creases falls apart
     into cores (one per tuber); every mask pixel goes to its nearest core, and the pixels
     where two cores' regions meet are removed (an 8-connected cut, ~2 px wide).
+    Works per connected component, in its bounding box.
     """
-    b = binary > 0
+    b = (np.asarray(binary) > 0).astype(np.uint8)
+    out = b.copy()
+    H, W = b.shape
+    pad = 6  # context for the 5×5 median and the ±3 px crease stencil
+    contours, _ = cv2.findContours(b, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    for cnt in contours:
+        x, y, w, h = cv2.boundingRect(cnt)
+        if w * h < 2 * min_core_px:
+            continue
+        x0, y0, x1, y1 = max(x - pad, 0), max(y - pad, 0), min(x + w + pad, W), min(y + h + pad, H)
+        comp = np.zeros((y1 - y0, x1 - x0), np.uint8)
+        cv2.drawContours(comp, [cnt], -1, 1, thickness=cv2.FILLED, offset=(-x0, -y0))
+        broi = (b[y0:y1, x0:x1] & comp) > 0
+        cut = _component_cut(broi, depth_m[y0:y1, x0:x1], jump_m, crease_m, min_core_px)
+        if cut is not None:
+            out[y0:y1, x0:x1][cut] = 0
+    return out
+
+
+def _component_cut(b: np.ndarray, depth_m: np.ndarray, jump_m: float, crease_m: float,
+                   min_core_px: int) -> np.ndarray | None:
+    """Cut pixels (bool) separating the tubers of one component ``b``, or None for one tuber."""
     valid = np.isfinite(depth_m)
     z = np.where(valid, depth_m, 0.0).astype(np.float32)
     H, W = z.shape
@@ -256,13 +280,13 @@ def cut_at_depth_steps(binary: np.ndarray, depth_m: np.ndarray, jump_m: float = 
     core = (b & valid & (jump <= jump_m) & ~crease).astype(np.uint8)
     n, lab = cv2.connectedComponents(core, connectivity=4)
     if n <= 2:
-        return b.astype(np.uint8)
+        return None
     area = np.bincount(lab.ravel(), minlength=n)
     small = area < min_core_px
     small[0] = False
-    lab[small[lab]] = 0
     if np.count_nonzero(~small[1:]) < 2:
-        return b.astype(np.uint8)
+        return None
+    lab[small[lab]] = 0
     # Nearest core of every pixel: OpenCV labels each zero (core) pixel separately; map back.
     src = (lab == 0).astype(np.uint8)
     _, near = cv2.distanceTransformWithLabels(src, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
@@ -272,11 +296,11 @@ def cut_at_depth_steps(binary: np.ndarray, depth_m: np.ndarray, jump_m: float = 
     k = np.ones((3, 3), np.uint8)
     hi = cv2.dilate(full, k)
     lo = cv2.erode(np.where(full > 0, full, np.uint16(65535)).astype(np.uint16), k)
-    cut = (full > 0) & ((hi != full) | (lo != full))
-    return (b & ~cut).astype(np.uint8)
+    return (full > 0) & ((hi != full) | (lo != full))
 
 
-def _creases(z: np.ndarray, valid: np.ndarray, inside: np.ndarray, crease_m: float, k: int = 3) -> np.ndarray:
+def _creases(z: np.ndarray, valid: np.ndarray, inside: np.ndarray, crease_m: float,
+             k: int = 3) -> np.ndarray:
     """Mask pixels where the (median-smoothed) depth is a fold: deeper than both pixels ``k``
     away along a row, column or diagonal by more than ``crease_m``, all three on the mask."""
     zs = cv2.medianBlur(np.where(valid, z, 0).astype(np.float32), 5)
