@@ -109,12 +109,10 @@ def pca_axis_3d(points: np.ndarray, reference: np.ndarray | None = None,
         P = P[np.abs(P[:, 2] - np.median(P[:, 2])) <= gate_m]
     if len(P) < 10:
         return None
-    Q = P - P.mean(axis=0)
-    _, vecs = np.linalg.eigh(Q.T @ Q)
-    a = vecs[:, 2]
+    a = _line_fit(P)[0]
     if reference is not None and float(a @ reference) < 0:
         a = -a
-    return a / np.linalg.norm(a)
+    return a
 
 
 def endpoint_axis_3d(depth_m: np.ndarray, camera: Camera, inst: Instance2D, pixel: np.ndarray,
