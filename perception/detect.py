@@ -309,8 +309,9 @@ def detect(rgb: np.ndarray, depth: np.ndarray, camera: Camera, mask: np.ndarray 
     if instances is not None:
         insts = instances_from_labels(instances, cfg.min_area)
     else:
-        if mask is None:
-            mask = _segment(rgb)
+        mask = _segment(rgb) if mask is None else np.asarray(mask)
+        if mask.ndim == 3:  # e.g. a mask PNG saved as RGB
+            mask = mask[..., 0]
         keep_whole = None
         if cfg.depth_cut_m > 0:
             binary = binarize(mask, cfg.threshold)
@@ -319,11 +320,11 @@ def detect(rgb: np.ndarray, depth: np.ndarray, camera: Camera, mask: np.ndarray 
             # notch in their outline that would look like a neck.
             keep_whole = cv2.dilate(binary - cut, np.ones((3, 3), np.uint8)) > 0
             # keep a probability mask's confidences, zeroed on the cuts
-            mask = np.where(cut > 0, mask, 0) if np.issubdtype(np.asarray(mask).dtype, np.floating) else cut
+            mask = np.where(cut > 0, mask, 0) if np.issubdtype(mask.dtype, np.floating) else cut
         insts = analyze_mask(mask, cfg.threshold, cfg.min_area, cfg.split, keep_whole)
     gray = None
     if axis == "hough" and cfg.hough_source == "image":
-        gray = (rgb.astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32)).astype(np.uint8)
+        gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
     accepted, rejected = [], []
     for inst in insts:
         pixel, used = _grasp_pixel(inst, method, cfg.centroid)

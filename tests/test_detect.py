@@ -195,6 +195,16 @@ def test_side_by_side_and_overlapping_tubers_split_by_depth_steps():
         assert angle_deg(det.axis_base, tb.axis) < 3.0
 
 
+def test_probability_and_rgb_masks(scene):
+    tubers, rgb, depth, inst = scene
+    prob = np.where(inst > 0, 0.8, 0.1).astype(np.float32)
+    res = detect(rgb, depth, CAM, prob, method="auto")
+    assert len(res.detections) == 4
+    assert all(d.score == pytest.approx(0.8, abs=0.02) for d in res.detections)   # mask confidence
+    rgb_mask = np.repeat(((inst > 0) * 255).astype(np.uint8)[..., None], 3, axis=2)
+    assert len(detect(rgb, depth, CAM, rgb_mask, method="auto").detections) == 4
+
+
 def test_instance_image_keeps_ids(scene):
     tubers, rgb, depth, inst = scene
     res = detect(rgb, depth, CAM, instances=inst, method="auto")
