@@ -7,8 +7,8 @@ watchdog could fire within 100 ms. So the arm loop and the gripper each run in t
 process; the parent (:mod:`sp_motion.drivers.franka`) watches a heartbeat in shared memory
 and kills the streamer when the robot goes silent -- nothing is sent after that.
 
-Shared control block (float64, see the ``C_*`` indices): heartbeat, cycle, execution clock,
-phase, abort request, gripper progress. The streamer writes one log row per cycle into a
+Shared control block (float64 in /dev/shm, see the ``C_*`` indices): heartbeat, cycle,
+execution clock, phase, abort request, gripper progress, stopping. The streamer writes one log row per cycle into a
 shared buffer so the parent keeps the log even if it has to kill the streamer.
 """
 
@@ -44,8 +44,8 @@ def shared_array(shape, path: str | None = None) -> tuple[str, np.ndarray]:
     return path, np.memmap(path, dtype=np.float64, mode="r+", shape=tuple(shape))
 
 
-def _attach(path: str, shape):
-    return None, shared_array(shape, path)[1]
+def _attach(path: str, shape) -> np.ndarray:
+    return shared_array(shape, path)[1]
 
 
 def _error_tuple(exc: BaseException) -> tuple:
@@ -61,7 +61,7 @@ def _state_dict(s) -> dict:
 def _serve(conn, ctrl_name: str, connect, handlers) -> None:
     """Say "started", ``device = connect()``, then answer requests ``(name, *args)`` with
     ``("ok", handlers[name](device, ctrl, *args))`` or an error tuple, until "close"."""
-    shm, ctrl = _attach(ctrl_name, (CTRL_SIZE,))
+    ctrl = _attach(ctrl_name, (CTRL_SIZE,))
     conn.send(("started", None))
     try:
         try:
@@ -128,7 +128,7 @@ def _stream(pf, robot, job: dict, ctrl: np.ndarray) -> tuple:
     grip_timeout = float(job["gripper_timeout"])
     require_grasp = bool(job["require_grasp"])
     blend_n = 500.0                              # start-offset blend length (commands)
-    log_shm, log = _attach(job["log_name"], (job["log_rows"], job["log_cols"]))
+    log = _attach(job["log_name"], (job["log_rows"], job["log_cols"]))
     ctrl[C_CYCLE] = 0
     ctrl[C_CLOCK] = 0.0
     ctrl[C_HOLD] = 0.0
