@@ -3,6 +3,10 @@
 _LAZY = {
     "Camera": ("perception.camera", "Camera"),
     "detect_grasps": ("perception.detect", "detect_grasps"),
+    "detect": ("perception.detect", "detect"),
+    "DetectConfig": ("perception.detect", "DetectConfig"),
+    "DetectionResult": ("perception.detect", "DetectionResult"),
+    "predict_saliency": ("perception.segment", "predict_saliency"),
 }
 
 
