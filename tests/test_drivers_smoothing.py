@@ -3,11 +3,12 @@
 import numpy as np
 import pytest
 
+from sp_motion.drivers import ExecutionOptions
 from sp_motion.drivers.report import ExecutionReport, log_columns
 from sp_motion.drivers.safety import (CommandGuard, StopProfile, check_commands, check_plan_limits,
                                       check_start_state, translate_franka_error)
 from sp_motion.drivers.smoothing import SmoothingConfig, limit_ratios, smooth_plan, split_at_rests
-from sp_motion.errors import (CommunicationTimeoutError, ExecutionRefusedError, RobotConnectionError,
+from sp_motion.errors import (CommunicationTimeoutError, ExecutionRefusedError, InputError, RobotConnectionError,
                               RobotFaultError)
 from sp_motion.robot import load_robot
 from sp_motion.timing import time_path
@@ -209,3 +210,11 @@ def test_report_statistics_and_csv(tmp_path, fr3, pick_like):
     assert len(data) == n
     np.testing.assert_allclose(data["q_cmd_fr3_joint4"], sent[:, 3])
     np.testing.assert_allclose(data["q_fr3_joint4"] - data["q_d_fr3_joint4"], 0.002, atol=1e-12)
+
+
+@pytest.mark.parametrize("bad", [{"max_tracking_error": -0.1}, {"watchdog_timeout": float("nan")},
+                                 {"speed_scaling": 1.5}, {"settle_time": -1.0}, {"gripper_force": 0.0}])
+def test_bad_execution_options_are_input_errors(bad):
+    name = next(iter(bad))
+    with pytest.raises(InputError, match=f"execution option {name}"):
+        ExecutionOptions(**bad)

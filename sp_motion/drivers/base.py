@@ -7,10 +7,13 @@ joint order of the robot YAML.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 import numpy as np
+
+from ..errors import InputError
 
 
 @dataclass(frozen=True)
@@ -74,6 +77,20 @@ class ExecutionOptions:
     grasp_epsilon: float = 0.02
     smoothing_window: float = 0.02
     log_path: str | None = None
+
+    def __post_init__(self) -> None:
+        positive = ("max_tracking_error", "start_tolerance", "watchdog_timeout", "gripper_timeout",
+                    "gripper_speed", "grasp_epsilon", "smoothing_window", "speed_scaling")
+        for name in positive + ("settle_time",):
+            v = getattr(self, name)
+            ok = isinstance(v, (int, float)) and math.isfinite(v) and (v > 0 or (name == "settle_time" and v == 0))
+            if not ok:
+                raise InputError(f"execution option {name} must be a {'non-negative' if name == 'settle_time' else 'positive'} "
+                                 f"number, got {v!r}")
+        if self.speed_scaling > 1.0:
+            raise InputError(f"execution option speed_scaling must be in (0, 1], got {self.speed_scaling}")
+        if self.gripper_force is not None and not (math.isfinite(self.gripper_force) and self.gripper_force > 0):
+            raise InputError(f"execution option gripper_force must be a positive number of N, got {self.gripper_force!r}")
 
 
 class ArmDriver(ABC):
