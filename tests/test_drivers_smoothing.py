@@ -153,6 +153,7 @@ def test_command_guard_per_command(fr3):
     g.reset(q)
     assert "velocity" in g.check(q + np.array([0.01, 0, 0, 0, 0, 0, 0]), DT)
     assert "position" in g.check(q + np.array([0, 0, 0, 2.0, 0, 0, 0]), DT)
+    assert "not finite" in g.check(q * np.nan, DT)
 
 
 def test_stop_profile_keeps_acceleration_bounded(fr3):

@@ -120,6 +120,8 @@ class CommandGuard:
     def check(self, q, elapsed: float) -> str | None:
         """None if ``q`` may be sent ``elapsed`` s after the previous command, else the reason."""
         q = np.asarray(q, float)
+        if not np.all(np.isfinite(q)):
+            return "command is not finite"
         if np.any(q < self.q_min) or np.any(q > self.q_max):
             j = int(np.argmax(np.maximum(self.q_min - q, q - self.q_max)))
             return f"command leaves the position limits of joint {j + 1} ({q[j]:.4f} rad)"
