@@ -327,9 +327,9 @@ class FrankaDriver(ArmDriver):
                             "streaming stopped, nothing more sent")
                         fault.silence = silent
                         break
-                elif now - t_sent > self.startup_timeout:
+                elif ctrl[C_CYCLE] == 0 and now - t_sent > self.connect_timeout:
                     fault = CommunicationTimeoutError(f"robot at {self.ip} did not start the motion within "
-                                                      f"{self.startup_timeout:.0f} s")
+                                                      f"{self.connect_timeout:.1f} s")
                     break
                 if not arm.alive:
                     fault = RobotConnectionError(f"the streaming process ended (exit code {arm.proc.poll()})")
