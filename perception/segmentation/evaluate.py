@@ -61,44 +61,36 @@ def evaluate_folders(pred_dir: str | Path, gt_dir: str | Path, resize_pred: bool
 
 def plot_curves(results: dict[str, SODScores], out_dir: str | Path) -> list[Path]:
     """Write ``pr_curve.png`` and ``f_threshold.png`` with one line per named result."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    thr = np.arange(256)
+    pr = [(r.recall, r.precision, f"{n} (maxF {r.maxF:.3f})") for n, r in results.items()]
+    ft = [(thr, r.fmeasure, f"{n} (meanF {r.meanF:.3f})") for n, r in results.items()]
+    return [_plot(pr, "recall", "precision", (0, 1), "PR curve", out_dir / "pr_curve.png"),
+            _plot(ft, "threshold (0-255)", "F-measure (beta^2 = 0.3)", (0, 255), "F-measure vs threshold",
+                  out_dir / "f_threshold.png")]
+
+
+def _plot(lines, xlabel: str, ylabel: str, xlim, title: str, path: Path) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    thr = np.arange(256)
-    paths = []
     fig, ax = plt.subplots(figsize=(5, 4.5))
-    for name, r in results.items():
-        ax.plot(r.recall, r.precision, label=f"{name} (maxF {r.maxF:.3f})")
-    ax.set_xlabel("recall")
-    ax.set_ylabel("precision")
-    ax.set_xlim(0, 1.0)
+    for x, y, label in lines:
+        ax.plot(x, y, label=label)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_xlim(*xlim)
     ax.set_ylim(0, 1.02)
     ax.grid(alpha=0.3)
     ax.legend(loc="lower left")
-    ax.set_title("PR curve")
+    ax.set_title(title)
     fig.tight_layout()
-    paths.append(out_dir / "pr_curve.png")
-    fig.savefig(paths[-1], dpi=110)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
-    fig, ax = plt.subplots(figsize=(5, 4.5))
-    for name, r in results.items():
-        ax.plot(thr, r.fmeasure, label=f"{name} (meanF {r.meanF:.3f})")
-    ax.set_xlabel("threshold (0-255)")
-    ax.set_ylabel("F-measure (beta^2 = 0.3)")
-    ax.set_xlim(0, 255)
-    ax.set_ylim(0, 1.02)
-    ax.grid(alpha=0.3)
-    ax.legend(loc="lower left")
-    ax.set_title("F-measure vs threshold")
-    fig.tight_layout()
-    paths.append(out_dir / "f_threshold.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
-    return paths
+    return path
 
 
 def write_json(results: dict[str, SODScores], path: str | Path) -> dict:
