@@ -1,11 +1,13 @@
 """Self-contained HTML of a pick: meshcat's ``static_html()`` plus a seek hook and a caption.
 
 The file embeds meshcat's viewer (three.js) and every mesh, so it opens from disk with no
-server or network. Meshes are mostly text (COLLADA): each embedded meshcat command is gzipped
-and unpacked by the browser's ``DecompressionStream`` (Chrome 80+, Firefox 113+, Safari 16.4+),
-which makes a robot with its visual meshes ~3x smaller; ``compress=False`` keeps meshcat's page. Opened plainly it replays the animation; ``plan.html?t=1.25`` (or
+server or network. Opened plainly it replays the animation; ``plan.html?t=1.25`` (or
 ``#t=1.25``) pauses the animation at t = 1.25 s instead, which a test or a report screenshot
 uses to look at one instant.
+
+Meshes are mostly text (COLLADA): each embedded meshcat command is gzipped and unpacked by
+the browser's ``DecompressionStream`` (Chrome 80+, Firefox 113+, Safari 16.4+), which makes
+the FR3 with its visual meshes ~3x smaller; ``compress=False`` keeps meshcat's own page.
 """
 
 from __future__ import annotations
