@@ -10,26 +10,15 @@ then includes waiting for a core), and the median wall time of each stage. Run: 
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import statistics
 import time
 
 import numpy as np
+from benchinfo import machine_line  # noqa: E402  (benchmarks/ is on sys.path)
 
 
 def machine() -> str:
-    cpu = platform.processor() or "unknown CPU"
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    return (f"{cpu}, {os.cpu_count()} cores visible, Python {platform.python_version()}, "
-            f"load average {load:.1f}")
+    return machine_line()
 
 
 def random_grasps(n: int, seed: int):
@@ -83,7 +72,7 @@ def main() -> None:
     print(f"full pick plan (transfer + approach + grasp + lift, timed, validated at 1 kHz), "
           f"{args.n} random demo-bed grasps per robot")
     stage_names = [k for k in ("ik", "cartesian", "collision", "timing", "validation") if k in rows[0]["stages"]]
-    head = (f"| robot | planned | failed | median ms | p95 ms | max ms | CPU median ms | CPU p95 ms | motion s | "
+    head = ("| robot | planned | failed | median ms | p95 ms | max ms | CPU median ms | CPU p95 ms | motion s | "
             + " | ".join(f"{k} ms" for k in stage_names) + " |")
     print(head)
     print("|" + "---|" * (9 + len(stage_names)))

@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import sys
 import tempfile
 import time
+from benchinfo import machine_line  # noqa: E402  (benchmarks/ is on sys.path)
 
 
 def main() -> int:
@@ -61,10 +61,7 @@ def main() -> int:
             G.write_scene(scene, d, f"{i:05d}")
         write = (time.process_time() - t) / 5
 
-    cpu_model = next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")),
-                     platform.processor())
-    print(f"machine: {cpu_model}, {os.cpu_count()} cores, load avg {os.getloadavg()[0]:.1f}; "
-          f"python {sys.version.split()[0]}; LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS', 'default')}")
+    print(f"machine: {machine_line()}; LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS', 'default')}")
     # CPU time (process-wide: Python + Mesa's rasterizer threads) is what one core would
     # spend; wall time on a shared machine depends on the load.
     print(f"{'stage (CPU time)':<28}{'ms/scene':>10}")

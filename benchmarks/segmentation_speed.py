@@ -30,13 +30,14 @@ import os
 # the cores other threads need (measured here: 2-thread frames several times slower). Must be
 # set before torch loads libgomp; an explicit environment value wins.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-import platform
 import statistics
 import sys
 import time
 from pathlib import Path
 
 import torch
+
+import benchinfo  # noqa: E402  (benchmarks/ is on sys.path)
 from torch.utils.flop_counter import FlopCounterMode
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -48,22 +49,12 @@ DEFAULT_CONFIGS = ["specnet_lite", "specnet:0.25", "specnet:0.5", "specnet:1.0",
                    "basnet:0.125", "basnet:1.0", "unet_eca:0.125", "unet_eca:1.0"]
 
 
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
-
-
 def machine_line() -> str:
     load = os.getloadavg() if hasattr(os, "getloadavg") else ("?",) * 3
     gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "none"
-    return (f"CPU: {cpu_model()}, {os.cpu_count()} cores visible, load avg "
-            f"{' '.join(f'{v:.1f}' for v in load)}; torch {torch.__version__}; "
-            f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY')}; GPU: {gpu}")
+    return benchinfo.machine_line(f"load avg (1/5/15 min) {' '.join(f'{v:.1f}' for v in load)}",
+                                  f"torch {torch.__version__}",
+                                  f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY')}", f"GPU: {gpu}")
 
 
 def build(config: str) -> torch.nn.Module:

@@ -16,28 +16,17 @@ validation stages of a full FR3 pick plan. Limits: FR3 datasheet (robots/fr3.yam
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import time
 
 import numpy as np
 
 from sp_motion.limits import JointLimits
+from benchinfo import machine_line  # noqa: E402  (benchmarks/ is on sys.path)
 from sp_motion.timing import straight_line_duration, time_path
 from sp_motion.trajectory import Trajectory
 from sp_motion.validate import validate_trajectory
 
 SAFETY = 0.98
-
-
-def cpu_model() -> str:
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def fr3_limits() -> JointLimits:
@@ -105,9 +94,7 @@ def main() -> None:
     lim = fr3_limits()
     time_path(np.array([random_q(rng, lim), random_q(rng, lim)]), lim)  # import toppra once
 
-    print(f"machine: {cpu_model()}, {os.cpu_count()} cores, load average "
-          f"{os.getloadavg()[0]:.1f}; python {platform.python_version()}; FR3 limits; "
-          f"safety {SAFETY}")
+    print(f"machine: {machine_line()}; FR3 limits; safety {SAFETY}")
     head = (f"{'case':<14}{'N':>4}{'grid':>6}{'used':>6}{'jerk':>6}{'ms med':>8}{'ms p95':>8}"
             f"{'cpu ms':>8}{'qd/lim':>8}{'qdd/lim':>8}{'qddd/lim':>9}{'|T/Tref-1|':>12}  reference")
     print(head)
