@@ -75,7 +75,11 @@ class Camera:
                               f"got {self.depth_scale}")
         for name in ("width", "height"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not float(v).is_integer() or int(v) <= 0:
+            try:
+                ok = not isinstance(v, bool) and float(v).is_integer() and int(v) > 0
+            except (TypeError, ValueError, OverflowError):  # a string, a list, inf
+                ok = False
+            if not ok:
                 raise CameraError(f"camera {name} must be a positive integer, got {v!r}")
             setattr(self, name, int(v))
         if self.distortion is not None:

@@ -83,6 +83,7 @@ def test_base_frame_transform_of_points_and_directions():
 
 @pytest.mark.parametrize("kw, msg", [
     ({"fx": 0}, "focal"), ({"fy": -3}, "focal"), ({"width": 0}, "width"), ({"height": 2.5}, "height"),
+    ({"width": "abc"}, "width"), ({"height": [480]}, "height"), ({"width": float("inf")}, "width"),
     ({"depth_scale": 0}, "depth_scale"), ({"distortion": [0.1, 0.2]}, "distortion"),
     ({"fx": float("nan")}, "finite"), ({"T_base_camera": np.eye(3)}, "4x4"),
     ({"T_base_camera": np.diag([1.0, 1.0, 2.0, 1.0])}, "rigid"),
