@@ -108,6 +108,13 @@ def test_bad_input_is_one_error_line(files, capsys, kw, msg):
     assert not (files / "x.json").exists()
 
 
+@pytest.mark.parametrize("out", [".", "cam.yaml/g.json"])
+def test_unwritable_out_is_one_error_line(files, capsys, out):
+    assert run_cli(files, out=out) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: cannot write --out") and "\n" not in err
+
+
 def test_installed_entry_point_without_traceback(files):
     exe = REPO / ".venv" / "bin" / "sp-motion"
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "sp_motion.cli"]

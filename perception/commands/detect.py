@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sp_motion.errors import ImageError
+from sp_motion.errors import ImageError, InputError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -73,7 +73,10 @@ def run(args: argparse.Namespace) -> int:
     cfg = DetectConfig(threshold=args.threshold, min_area=args.min_area)
     result = detect(rgb, depth, camera, mask, method=args.method, axis=args.axis, instances=inst,
                     config=cfg)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    result.write_json(args.out)
+    try:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        result.write_json(args.out)
+    except OSError as exc:  # a directory, a parent that is a file, no permission
+        raise InputError(f"cannot write --out '{args.out}': {exc.strerror or exc}") from exc
     print(f"{len(result.detections)} grasp(s), {len(result.rejected)} rejected -> {args.out}")
     return 0
