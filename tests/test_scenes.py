@@ -281,7 +281,9 @@ def test_demo_scene_is_bundled_and_reachable():
 
 
 def test_cli_rejects_bad_input(tmp_path):
-    for argv, needle in ((["--n", "0"], "--n"), (["--width", "10"], "--width")):
+    (tmp_path / "a_file").write_text("")
+    for argv, needle in ((["--n", "0"], "--n"), (["--width", "10"], "--width"),
+                         (["--out", str(tmp_path / "a_file"), "--n", "1", "--no-progress"], "cannot create")):
         res = subprocess.run([sys.executable, "-m", "sp_motion.cli", "scenes", "generate", "--out", str(tmp_path),
                               *argv], capture_output=True, text=True, cwd=REPO, timeout=60)
         assert res.returncode == 1

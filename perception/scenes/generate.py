@@ -58,7 +58,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from sp_motion.errors import InputError
+from sp_motion.errors import InputError, SceneError
 
 from . import clutter as clutter_mod
 from .noise import DepthNoise, apply_color_noise, apply_depth_noise
@@ -635,8 +635,6 @@ def write_obj(path: Path, V: np.ndarray, F: np.ndarray, uv: np.ndarray | None = 
 
 
 def _imwrite(path: Path, img: np.ndarray) -> None:
-    from sp_motion.errors import SceneError
-
     if not cv2.imwrite(str(path), img):
         raise SceneError(f"could not write {path}")
 
@@ -654,7 +652,10 @@ def generate_dataset(out_dir: str | Path, n: int, seed: int = 0, width: int | No
     _rng(seed)  # validates the seed
     cfg = _config(config, width, height)
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # a file in the way, no permission
+        raise SceneError(f"cannot create the output folder '{out}': {exc.strerror or exc}") from exc
     stems = []
     it = range(start, start + n)
     if progress:
@@ -711,8 +712,6 @@ def write_demo_scene(out_dir: str | Path, seed: tuple[int, int] = DEMO_SEED) -> 
         if demo_ok(scene):
             break
     else:
-        from sp_motion.errors import SceneError
-
         raise SceneError("no demo scene found in 200 seeds")
     stem = "00000"
     write_scene(scene, out_dir, stem, labelme=True, meshes=True)
