@@ -33,7 +33,7 @@ from .errors import (CartesianPathError, CollisionError, InputError, NoFeasibleC
                      PlanningError, StartStateError, TimingError, UnreachableError, ValidationError)
 from .grasp import Grasp
 from .ik import IKSolver, seeds_for, validate_start
-from .robot import Robot, load_robot
+from .robot import Robot, load_robot, yaml_error_message
 from .targets import (APPROACH_MODES, GraspCandidate, approach_distances, grasp_candidates,
                       pick_poses)
 
@@ -182,7 +182,7 @@ class PlanConfig:
         try:
             d = yaml.safe_load(Path(path).read_text())
         except yaml.YAMLError as exc:
-            raise InputError(f"{path}: invalid YAML ({exc})") from exc
+            raise InputError(f"{path}: invalid YAML ({yaml_error_message(exc)})") from exc
         if d is not None and not isinstance(d, dict):
             raise InputError(f"{path}: a plan config must be a mapping")
         return cls.from_dict(d)

@@ -440,6 +440,14 @@ def _tcp(spec: dict, path: Path) -> TcpSpec:
 _CACHE: dict[Path, Robot] = {}
 
 
+def yaml_error_message(exc: yaml.YAMLError) -> str:
+    """One line for a YAML parse error: the problem and where (PyYAML's text spans lines)."""
+    mark = getattr(exc, "problem_mark", None)
+    problem = getattr(exc, "problem", None) or str(exc)
+    where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+    return " ".join(f"{problem}{where}".split())
+
+
 def load_robot(name_or_yaml_path: str | os.PathLike | Robot) -> Robot:
     """Load a bundled robot by name (``fr3``, ``panda``, ``ur5``) or from a YAML path.
 
@@ -463,7 +471,7 @@ def load_robot(name_or_yaml_path: str | os.PathLike | Robot) -> Robot:
     try:
         spec = yaml.safe_load(path.read_text())
     except yaml.YAMLError as exc:
-        raise RobotModelError(f"{path}: invalid YAML ({exc})") from exc
+        raise RobotModelError(f"{path}: invalid YAML ({yaml_error_message(exc)})") from exc
     if not isinstance(spec, dict):
         raise RobotModelError(f"{path}: a robot YAML must be a mapping")
     robot = Robot(spec, path)
