@@ -50,8 +50,15 @@ def test_config_file_and_q_start(tmp_path, capsys):
     (["--point", "0.5", "0", "0.03", "--axis", "1", "0", "0", "--width", "-1"], "width"),
     (["--point", "0.5", "0", "0.03", "--axis", "1", "0", "0", "--approach-distance", "-0.1"], "approach_distance"),
     (["--point", "0.5", "0", "0.03", "--axis", "1", "0", "0", "--config", "/nonexistent.yaml"], "not found"),
+    (["--point", "0.5", "0", "0.03", "--axis", "1", "0", "0", "--config", "BAD_YAML"], "invalid YAML"),
+    (["--robot", "BAD_YAML", "--point", "0.5", "0", "0.03", "--axis", "1", "0", "0"], "invalid YAML"),
+    (["--point", "0.5", "0", "0.03", "--axis", "1", "0", "0", "--csv", "TMP_DIR"], "--csv"),
 ])
 def test_bad_input_one_line_exit_1(tmp_path, capsys, args, message):
+    bad_yaml = tmp_path / "bad.yaml"
+    bad_yaml.write_text("lift_height: [\n")
+    subs = {"BAD_YAML": str(bad_yaml), "TMP_DIR": str(tmp_path)}
+    args = [subs.get(a, a) for a in args]
     rc = main(["plan", *args, "--out", str(tmp_path / "x.json")])
     err = capsys.readouterr().err.strip()
     assert rc == 1
@@ -70,3 +77,10 @@ def test_installed_entry_point(tmp_path):
     bad = subprocess.run([*exe, "plan", "--point", "0.5", "0", "0.03", "--axis", "0", "0", "0",
                           "--out", str(tmp_path / "b.json")], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 1 and bad.stderr.strip() == "error: grasp axis must be non-zero"
+
+
+def test_unwritable_output_is_one_error_line(capsys):
+    """An OSError while writing (here: a path below a non-directory) is one line, not a traceback."""
+    rc = main(["plan", "--point", "0.5", "0", "0.03", "--axis", "1", "0", "0", "--out", "/dev/null/x.json"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 1 and err.startswith("error: /dev/null") and "\n" not in err

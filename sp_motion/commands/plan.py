@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from pathlib import Path
 
 from ..errors import InputError
 
@@ -39,6 +40,9 @@ def run(args: argparse.Namespace) -> int:
     from ..plan import PlanConfig, plan_pick
     from ..robot import load_robot
 
+    for flag, path in (("--out", args.out), ("--csv", args.csv)):
+        if path and Path(path).is_dir():  # refuse before planning, not after half the files
+            raise InputError(f"{flag} {path} is a directory; give a file path")
     robot = load_robot(args.robot)
     cfg = PlanConfig.from_yaml(args.config) if args.config else PlanConfig()
     overrides = {"approach_distance": args.approach_distance, "lift_height": args.lift_height,
