@@ -157,6 +157,15 @@ class _Reader:
             self.fail(f"missing key {ctx + name!r}")
         return d[name]
 
+    def list(self, d: dict, name: str) -> list:
+        """``d[name]`` as a list (null = empty)."""
+        v = self.key(d, name)
+        if v is None:
+            return []
+        if not isinstance(v, list):
+            self.fail(f"{name} must be a list, got {type(v).__name__}")
+        return v
+
     def number(self, v, name: str) -> float:
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
             self.fail(f"{name} must be a finite number, got {v!r}")
@@ -222,7 +231,7 @@ def read_plan_json(path) -> PlanFile:
         r.fail(f"limits: {exc}")
 
     segments = []
-    for i, s in enumerate(r.key(d, "segments") or []):
+    for i, s in enumerate(r.list(d, "segments")):
         name = r.key(s, "name", f"segments[{i}].")
         t0 = r.number(r.key(s, "t_start", f"segments[{i}]."), f"segments[{i}].t_start")
         t1 = r.number(r.key(s, "t_end", f"segments[{i}]."), f"segments[{i}].t_end")
@@ -230,7 +239,7 @@ def read_plan_json(path) -> PlanFile:
             r.fail(f"segments[{i}] must have a string name and t_start <= t_end")
         segments.append(Segment(name, t0, t1))
     gripper = []
-    for i, g in enumerate(r.key(d, "gripper") or []):
+    for i, g in enumerate(r.list(d, "gripper")):
         try:
             gripper.append(GripperEvent(r.number(r.key(g, "t", f"gripper[{i}]."), f"gripper[{i}].t"),
                                         r.key(g, "action", f"gripper[{i}]."),

@@ -145,6 +145,8 @@ def _set(d, keys, value):
     (lambda d: _set(d["limits"], ["qd_max"], [-1.0] * NQ), "limits: .*positive"),
     (lambda d: _set(d["gripper"][0], ["action"], "grab"), "gripper\\[0\\]"),
     (lambda d: _set(d, ["joint_names"], []), "joint_names"),
+    (lambda d: _set(d, ["segments"], 5), "segments must be a list"),
+    (lambda d: _set(d, ["gripper"], {"t": 0.0}), "gripper must be a list"),
 ])
 def test_malformed_files_raise_one_clear_input_error(tmp_path, mutate, match):
     path = _write(tmp_path, mutate)
