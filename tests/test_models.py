@@ -112,6 +112,23 @@ def test_full_basnet_has_87m_parameters_and_paper_channels():
     assert not any(isinstance(m, torch.nn.MaxPool2d) for m in spec.refine.modules())
 
 
+def test_full_unet_eca_has_a_vgg16_encoder_with_eca_after_each_stage():
+    with torch.device("meta"):
+        net = models.create("unet_eca", width=1.0)
+    convs = [[m for m in st.modules() if isinstance(m, torch.nn.Conv2d)] for st in net.encoder]
+    assert [len(c) for c in convs] == [2, 2, 3, 3, 3]
+    assert [c[-1].out_channels for c in convs] == [64, 128, 256, 512, 512]
+    assert all(m.kernel_size == (3, 3) for c in convs for m in c)
+    # VGG16 "features" conv layers hold 14,714,688 parameters (weights + biases).
+    assert sum(m.weight.numel() + m.bias.numel() for c in convs for m in c) == 14_714_688
+    ecas = [[m for m in st.modules() if isinstance(m, ECA)] for st in net.encoder]
+    assert [[e.kernel_size for e in es] for es in ecas] == [[3], [5], [5], [5], [5]]
+    # decoder: 1×1 reduction of concat(previous, skip) to the skip's channels, then a 3×3 conv
+    assert [(d[0][0].in_channels, d[0][0].out_channels, d[0][0].kernel_size) for d in net.decoder] == \
+        [(1024, 512, (1, 1)), (768, 256, (1, 1)), (384, 128, (1, 1)), (192, 64, (1, 1))]
+    assert net.head.out_channels == 1
+
+
 def test_width_multiplier_scales_parameters():
     with torch.device("meta"):
         for name in ("basnet", "specnet", "unet_eca"):
