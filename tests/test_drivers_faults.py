@@ -22,7 +22,7 @@ pytestmark = pytest.mark.sim
 
 
 def _stream_and_interrupt(tmp_path, interrupt, after_cycles: int = 150, attempts: int = 2):
-    """Execute a 2 s move; call ``interrupt(sim)`` (returns its monotonic time) after N cycles.
+    """Execute a 2 s move; call ``interrupt(sim, driver)`` (returns its monotonic time) after N cycles.
 
     On this shared 2-core machine franky-sim's Python loop can itself stall past the watchdog
     before the interrupt; such an attempt (error before the interrupt) is retried once.
@@ -47,7 +47,7 @@ def _attempt(tmp_path, interrupt, after_cycles):
                 if done.is_set():
                     return
                 time.sleep(0.0005)
-            at["t"] = interrupt(sim)
+            at["t"] = interrupt(sim, d)
 
         th = threading.Thread(target=watch, daemon=True)
         th.start()
@@ -64,7 +64,7 @@ def _attempt(tmp_path, interrupt, after_cycles):
 
 
 def test_simulator_killed_mid_stream(tmp_path):
-    err, latency, _ = _stream_and_interrupt(tmp_path, lambda sim: sim.kill())
+    err, latency, _ = _stream_and_interrupt(tmp_path, lambda sim, d: sim.kill())
     assert latency <= 0.100, f"{type(err).__name__} after {latency * 1e3:.0f} ms: {err}"
     assert "nothing more sent" in str(err)
     rep = err.report
@@ -72,7 +72,7 @@ def test_simulator_killed_mid_stream(tmp_path):
 
 
 def test_simulator_frozen_mid_stream(tmp_path):
-    def freeze(sim):
+    def freeze(sim, d):
         t = time.monotonic()
         os.killpg(sim.proc.pid, signal.SIGSTOP)
         return t
@@ -81,3 +81,16 @@ def test_simulator_frozen_mid_stream(tmp_path):
     assert isinstance(err, CommunicationTimeoutError)
     assert latency <= 0.100, f"error after {latency * 1e3:.0f} ms: {err}"
     assert "stopped answering: no state for" in str(err)
+
+
+def test_streaming_process_killed_mid_stream(tmp_path):
+    """The driver's own streamer dies (crash, OOM kill): a typed error, not an EOFError traceback."""
+    def kill_streamer(sim, d):
+        t = time.monotonic()
+        d._arm.proc.kill()
+        return t
+
+    err, latency, _ = _stream_and_interrupt(tmp_path, kill_streamer)
+    assert "streaming process ended" in str(err), str(err)
+    assert latency <= 0.100, f"error after {latency * 1e3:.0f} ms: {err}"
+    assert err.report.status == "fault" and err.report.n_cycles >= 150

@@ -305,7 +305,12 @@ class FrankaDriver(ArmDriver):
         while result is None:
             try:
                 if arm.conn.poll(0.001):
-                    result = arm.conn.recv()
+                    try:
+                        result = arm.conn.recv()
+                    except (EOFError, OSError):    # the streamer died: its socket end was closed
+                        fault = RobotConnectionError("the streaming process ended unexpectedly during the "
+                                                     f"motion (after cycle {int(ctrl[C_CYCLE])}); nothing more sent")
+                        break
                     if result[0] == "ok":          # the streamer's own ("done" | "error", ...) tuple
                         result = result[1]
                     break
