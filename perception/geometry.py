@@ -75,7 +75,8 @@ class Instance2D:
 
 
 def binarize(mask: np.ndarray, threshold: float = 0.5) -> np.ndarray:
-    """Binary uint8 (0/1) from a bool, 0/1, 0/255 or probability mask (``threshold`` in [0, 1])."""
+    """Binary uint8 (0/1) from a bool, integer 0/1 or 0/255, or float probability mask in [0, 1]
+    (``threshold`` in [0, 1], a fraction of full scale)."""
     m = np.asarray(mask)
     if m.ndim == 3 and m.shape[2] in (1, 3, 4):
         m = m[..., 0]
@@ -91,6 +92,10 @@ def binarize(mask: np.ndarray, threshold: float = 0.5) -> np.ndarray:
     mf = m.astype(np.float32)
     if not np.all(np.isfinite(mf)):
         raise ImageError("probability mask contains NaN or inf")
+    # A float 0–255 mask would pass any threshold and make the score (mask confidence) ~255.
+    if mf.size and (mf.min() < 0.0 or mf.max() > 1.0):
+        raise ImageError(f"probability mask values must lie in [0, 1], got {mf.min():g}..{mf.max():g} "
+                         "(pass a 0–255 mask as uint8)")
     return (mf > threshold).astype(np.uint8)
 
 

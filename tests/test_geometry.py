@@ -38,6 +38,10 @@ def test_binarize_accepts_bool_0_255_and_probabilities():
         binarize(p, 1.5)
     with pytest.raises(ImageError, match="NaN"):
         binarize(np.full((2, 2), np.nan, np.float32))
+    with pytest.raises(ImageError, match=r"\[0, 1\], got 0\.\.255"):
+        binarize(np.array([[0.0, 255.0]], np.float32))            # a 0-255 mask read as float
+    with pytest.raises(ImageError, match=r"\[0, 1\]"):
+        binarize(np.array([[-0.5, 0.0]]))
     with pytest.raises(ImageError, match="single-channel"):
         binarize(np.zeros((2, 2, 2, 2)))
 
