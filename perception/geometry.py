@@ -255,10 +255,11 @@ def analyze_mask(mask: np.ndarray, threshold: float = 0.5, min_area: int = 200,
 def instances_from_labels(labels: np.ndarray, min_area: int = 0) -> list[Instance2D]:
     """Geometry of every instance of a label image (uint16 ids, 0 = background; ids kept)."""
     lab = np.asarray(labels)
-    if lab.ndim == 3:
-        lab = lab[..., 0]
+    if lab.ndim == 3 and (lab.shape[2] == 1 or np.all(lab == lab[..., :1])):
+        lab = lab[..., 0]  # a grey label image saved with 3 equal channels
     if lab.ndim != 2 or not np.issubdtype(lab.dtype, np.integer):
-        raise ImageError(f"instance labels must be an integer H×W image, got {lab.dtype} {lab.shape}")
+        raise ImageError(f"instance labels must be a single-channel integer H×W image, got {lab.dtype} "
+                         f"{lab.shape} (a colour-coded instance image has no ids)")
     out = []
     for i, sl in enumerate(ndimage.find_objects(lab.astype(np.int32, copy=False)), start=1):
         if sl is None:

@@ -134,6 +134,12 @@ def test_instance_labels_keep_ids_and_render_back():
     np.testing.assert_array_equal(render_labels(insts, (H, W)), lab)
     with pytest.raises(ImageError, match="integer"):
         instances_from_labels(lab.astype(np.float32))
+    grey3 = np.repeat(lab[..., None], 3, axis=2)
+    assert sorted(i.id for i in instances_from_labels(grey3)) == [3, 7]
+    colour = grey3.copy()
+    colour[..., 1] //= 2                             # a colour-coded visualisation, not ids
+    with pytest.raises(ImageError, match="single-channel"):
+        instances_from_labels(colour)
 
 
 def test_probability_mask_confidence():
