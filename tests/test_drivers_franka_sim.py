@@ -184,6 +184,9 @@ def test_unreachable_host_gives_a_clear_error_quickly():
                                                    r"within 1\.0 s|cannot reach)"):
         FrankaDriver("10.255.255.1", connect_timeout=1.0).connect()
     assert time.monotonic() - t0 < 6.0
+    for bad in ("not..an.address", ""):
+        with pytest.raises(RobotConnectionError, match="invalid robot address|cannot resolve"):
+            FrankaDriver(bad).connect()
     r = subprocess.run([sys.executable, "-m", "sp_motion.cli", "execute", "nonexistent.json", "--robot-ip", host],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 1 and r.stderr.startswith("error: ")

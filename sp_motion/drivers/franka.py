@@ -50,6 +50,8 @@ def probe(ip: str, port: int = ROBOT_PORT, timeout: float = 2.0) -> None:
                                    "server there: robot off, FCI not active, or wrong address)") from None
     except socket.gaierror as exc:
         raise RobotConnectionError(f"cannot resolve robot address {ip!r} ({exc.strerror})") from None
+    except UnicodeError:  # the idna codec refuses malformed names such as "a..b"
+        raise RobotConnectionError(f"invalid robot address {ip!r}") from None
     except (socket.timeout, TimeoutError):
         raise RobotConnectionError(f"robot at {ip} did not answer within {timeout:.1f} s "
                                    "(host unreachable?)") from None
