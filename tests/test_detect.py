@@ -247,6 +247,9 @@ def test_without_mask_and_without_model_says_so(scene, monkeypatch):
 
 
 def _benchmark():
+    # The benchmark imports its sibling benchinfo (benchmarks/ is sys.path[0] when run as a script).
+    if str(REPO / "benchmarks") not in sys.path:
+        sys.path.insert(0, str(REPO / "benchmarks"))
     spec = importlib.util.spec_from_file_location("perception_accuracy", REPO / "benchmarks" / "perception_accuracy.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
