@@ -18,6 +18,7 @@ from perception.scenes.noise import DepthNoise, apply_depth_noise
 from perception.scenes.render import RenderObject, SceneModel, fovy_for_focal, intrinsics, render
 from perception.scenes.tuber import CLASS_PROBS, robust_class, sample_tuber
 from perception.shape import classify_shape
+from sp_motion.errors import InputError
 
 REPO = Path(__file__).resolve().parents[1]
 DEMO = REPO / "perception" / "assets" / "demo_scene"
@@ -278,6 +279,25 @@ def test_demo_scene_is_bundled_and_reachable():
         x, y, z = t["point_base"]
         assert 0.38 <= x <= 0.62 and -0.17 <= y <= 0.17 and 0 <= z < 0.08
         assert (DEMO / "mesh" / stem / f"tuber_{t['id']}.obj").is_file()
+
+
+def test_load_scene_names_the_bad_file(tmp_path):
+    import shutil
+
+    shutil.copytree(DEMO, tmp_path / "s")
+    d = tmp_path / "s"
+    (d / "gt" / "00000.json").write_text("{not json")
+    with pytest.raises(InputError, match=r"cannot read ground truth .*00000\.json"):
+        load_scene(d, "00000")
+    (d / "camera" / "00000.yaml").write_text("a: [\n")
+    with pytest.raises(InputError, match=r"cannot read camera file .*00000\.yaml"):
+        load_scene(d, "00000")
+    (d / "rgb" / "00000.png").unlink()
+    with pytest.raises(InputError, match="missing scene file"):
+        load_scene(d, "00000")
+    (d / "index.json").write_text('{"n": 1}')
+    with pytest.raises(InputError, match="no list of stems"):
+        list_stems(d)
 
 
 def test_cli_rejects_bad_input(tmp_path):

@@ -53,13 +53,21 @@ def _read(path: Path, flags: int) -> np.ndarray:
     return img
 
 
+def _parse(path: Path, what: str):
+    """YAML (also JSON) document of ``path``; InputError naming the file when it does not parse."""
+    import yaml
+
+    try:
+        return json.loads(path.read_text()) if path.suffix == ".json" else yaml.safe_load(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError, yaml.YAMLError) as exc:
+        raise InputError(f"cannot read {what} {path}: {str(exc).splitlines()[0]}") from exc
+
+
 def load_scene(directory: str | Path, stem: str) -> SceneData:
     """Load ``DIR/{rgb,depth,mask,instance,camera,gt}/STEM.*``.
 
     gt/ and depth_clean/ are optional; so are instance/ (then connected components of the mask)
     and mask/ (then instance > 0), e.g. for real recordings annotated with Labelme."""
-    import yaml
-
     d = Path(directory)
     if not d.is_dir():
         raise InputError(f"scene directory {d} does not exist")
@@ -67,7 +75,7 @@ def load_scene(directory: str | Path, stem: str) -> SceneData:
     cam_path = d / "camera" / f"{stem}.yaml"
     if not cam_path.is_file():
         raise InputError(f"missing camera file {cam_path}")
-    camera = yaml.safe_load(cam_path.read_text())
+    camera = _parse(cam_path, "camera file")
     if not isinstance(camera, dict):
         raise InputError(f"camera file {cam_path} is not a YAML mapping")
     depth_raw = _read(d / "depth" / f"{stem}.png", cv2.IMREAD_UNCHANGED)
@@ -92,7 +100,7 @@ def load_scene(directory: str | Path, stem: str) -> SceneData:
         if img.shape[:2] != rgb.shape[:2]:
             raise ImageError(f"{name} {stem}.png is {img.shape[1]}x{img.shape[0]} but rgb is {rgb.shape[1]}x{rgb.shape[0]}")
     gt_path = d / "gt" / f"{stem}.json"
-    gt = json.loads(gt_path.read_text()) if gt_path.is_file() else {}
+    gt = _parse(gt_path, "ground truth") if gt_path.is_file() else {}
     clean_path = d / "depth_clean" / f"{stem}.png"
     clean = None
     if clean_path.is_file():
@@ -105,7 +113,10 @@ def list_stems(directory: str | Path) -> list[str]:
     d = Path(directory)
     idx = d / "index.json"
     if idx.is_file():
-        return list(json.loads(idx.read_text())["stems"])
+        index = _parse(idx, "scene index")
+        if not isinstance(index, dict) or not isinstance(index.get("stems"), list):
+            raise InputError(f"scene index {idx} has no list of stems")
+        return [str(stem) for stem in index["stems"]]
     if not (d / "rgb").is_dir():
         raise InputError(f"{d} is not a scene folder (no index.json, no rgb/)")
     return sorted(p.stem for p in (d / "rgb").glob("*.png"))
