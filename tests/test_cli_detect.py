@@ -29,6 +29,8 @@ def files(tmp_path_factory):
     np.save(d / "depth.npy", depth)
     cv2.imwrite(str(d / "mask.png"), np.where(inst > 0, 255, 0).astype(np.uint8))
     cv2.imwrite(str(d / "instance.png"), inst)
+    cv2.imwrite(str(d / "mask01_16.png"), (inst > 0).astype(np.uint16))     # 0/1 at 16 bit
+    cv2.imwrite(str(d / "mask_rgb.png"), np.repeat(np.where(inst > 0, 255, 0).astype(np.uint8)[..., None], 3, 2))
     cv2.imwrite(str(d / "empty.png"), np.zeros((480, 640), np.uint8))
     cv2.imwrite(str(d / "nodepth.png"), np.zeros((480, 640), np.uint16))
     cv2.imwrite(str(d / "small.png"), np.zeros((240, 320), np.uint8))
@@ -73,6 +75,13 @@ def test_method_and_axis_options_and_npy_depth(files):
     png = json.loads((files / "g.json").read_text())["grasps"][0]["point_camera"]
     npy = [g["point_camera"] for g in doc["grasps"]]
     assert min(np.linalg.norm(np.subtract(p, png)) for p in npy) < 1e-3   # mm PNG ≈ float metres
+
+
+@pytest.mark.parametrize("mask", ["mask01_16.png", "mask_rgb.png"])
+def test_mask_bit_depths_and_colour_give_the_same_grasps(files, mask):
+    assert run_cli(files, out="ref.json") == 0 and run_cli(files, out="m.json", mask=mask) == 0
+    ref = json.loads((files / "ref.json").read_text())
+    assert json.loads((files / "m.json").read_text()) == ref and len(ref["grasps"]) == 2
 
 
 def test_instance_image_input(files):

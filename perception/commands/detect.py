@@ -59,6 +59,19 @@ def read_depth(path: Path) -> np.ndarray:
     return d
 
 
+def read_mask(path: Path) -> np.ndarray:
+    """Mask PNG at its own bit depth (colour ones turned grey); binarize decides 0/1 vs 0/255.
+
+    Not IMREAD_GRAYSCALE: it shifts a 16-bit image to 8 bits, so a 0/1 16-bit mask became empty.
+    """
+    import cv2
+
+    m = read_image(path, "mask", cv2.IMREAD_UNCHANGED)
+    if m.ndim == 3:
+        m = cv2.cvtColor(m, cv2.COLOR_BGRA2GRAY if m.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
+    return m
+
+
 def run(args: argparse.Namespace) -> int:
     import cv2
 
@@ -68,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
     camera = Camera.from_yaml(args.camera)
     rgb = cv2.cvtColor(read_image(args.rgb, "RGB", cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
     depth = read_depth(args.depth)
-    mask = None if args.mask is None else read_image(args.mask, "mask", cv2.IMREAD_GRAYSCALE)
+    mask = None if args.mask is None else read_mask(args.mask)
     inst = None if args.instances is None else read_image(args.instances, "instance", cv2.IMREAD_UNCHANGED)
     cfg = DetectConfig(threshold=args.threshold, min_area=args.min_area)
     result = detect(rgb, depth, camera, mask, method=args.method, axis=args.axis, instances=inst,
