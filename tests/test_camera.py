@@ -20,12 +20,23 @@ def test_default_is_d435i_mast_camera_looking_down():
     # optical z points to world -z: the principal ray at 0.7 m hits the soil plane z = 0
     np.testing.assert_allclose(cam.to_base(cam.deproject(np.array([320.0, 240.0]), 0.7)), [0.5, 0.0, 0.0], atol=1e-12)
     assert np.linalg.det(cam.T_base_camera.rotation) == pytest.approx(1.0)
+    # image right is world -y, image up (row 0) is world +x (away from the robot)
+    top, right = (cam.to_base(cam.deproject(np.array(uv), 0.7)) for uv in ([320.0, 0.0], [639.0, 240.0]))
+    assert top[0] > 0.5 + 0.2 and abs(top[1]) < 1e-12
+    assert right[1] < -0.2 and abs(right[0] - 0.5) < 1e-12
 
 
 def test_principal_point_has_no_half_pixel_offset():
     cam = Camera.d435i_default()
     np.testing.assert_allclose(cam.deproject(np.array([cam.cx, cam.cy]), 2.0), [0, 0, 2.0])
     np.testing.assert_allclose(cam.deproject(np.array([cam.cx + cam.fx, cam.cy]), 1.0), [1.0, 0, 1.0])
+    # v is the row and grows downward: optical y is down
+    np.testing.assert_allclose(cam.deproject(np.array([cam.cx, cam.cy + cam.fy]), 1.0), [0, 1.0, 1.0])
+    # the array index [row, col] = [v, u]: a bright pixel at row 10, column 600 is u = 600
+    img = np.zeros((cam.height, cam.width))
+    img[10, 600] = 1
+    (v, u), = np.argwhere(img)
+    assert cam.deproject(np.array([u, v], float), 1.0)[0] > 0 > cam.deproject(np.array([u, v], float), 1.0)[1]
 
 
 @pytest.mark.parametrize("dist", [None, DIST])
