@@ -48,10 +48,15 @@ def free_loopback_address(rng: random.Random | None = None) -> str:
     raise RuntimeError("no free 127.0.0.X address for franky-sim")
 
 
+class _ExitedEarly(RuntimeError):
+    """The server process ended before it accepted connections."""
+
+
 class FrankySim:
     """One franky-sim server process (see module docstring)."""
 
     def __init__(self, host: str | None = None, objects: list[dict] | None = None, nice: int = -15):
+        self._pick_host = host is None   # another run may take a free address before we bind it
         self.host = host or free_loopback_address()
         self.objects = list(objects or [])
         self.nice = nice
@@ -59,7 +64,21 @@ class FrankySim:
         self._log = tempfile.NamedTemporaryFile(prefix="franky_sim_", suffix=".log", delete=False)
         self.log_path = Path(self._log.name)
 
-    def start(self, timeout: float = 60.0) -> "FrankySim":
+    def start(self, timeout: float = 60.0, attempts: int = 3) -> "FrankySim":
+        """Start the server; with a picked address, retry on another one if it exits at once
+        (e.g. the address was taken between the check and the bind)."""
+        n = attempts if self._pick_host else 1
+        for attempt in range(n):
+            try:
+                return self._start_once(timeout)
+            except _ExitedEarly:
+                if attempt + 1 >= n:
+                    raise
+                self.host = free_loopback_address()
+                self._log.seek(0)
+                self._log.truncate()
+
+    def _start_once(self, timeout: float) -> "FrankySim":
         if self.objects:
             import json
 
@@ -80,7 +99,8 @@ class FrankySim:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
-                raise RuntimeError(f"franky-sim exited with {self.proc.returncode}:\n{self.log()}")
+                self.kill()   # any children left in its process group
+                raise _ExitedEarly(f"franky-sim on {self.host} exited with {self.proc.returncode}:\n{self.log()}")
             # the port listens before the MuJoCo scene is built; this line means it is serving
             if "Connect to the server using" in self.log():
                 try:
@@ -96,8 +116,11 @@ class FrankySim:
     def kill(self) -> float:
         """SIGKILL the server (and its children) now; returns time.monotonic() of the kill."""
         t = time.monotonic()
-        if self.proc is not None and self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGKILL)
+        if self.proc is not None:
+            try:
+                os.killpg(self.proc.pid, signal.SIGKILL)   # the group: also after the leader exited
+            except ProcessLookupError:
+                pass
         return t
 
     def stop(self) -> None:
@@ -110,8 +133,11 @@ class FrankySim:
                 self.kill()
                 self.proc.wait(5)
         self._log.close()
+        self.log_path.unlink(missing_ok=True)   # one log per server: do not pile them up in /tmp
 
     def log(self) -> str:
+        if self._log.closed:
+            return ""
         self._log.flush()
         return self.log_path.read_text(errors="replace")[-4000:]
 
