@@ -325,14 +325,12 @@ class FrankaDriver(ArmDriver):
                             fault = RobotConnectionError(
                                 f"robot at {self.ip} closed the connection during the motion (after cycle "
                                 f"{int(ctrl[C_CYCLE])}); streaming stopped, nothing more sent")
-                            fault.silence = silent
                             break
                     if silent > opts.watchdog_timeout:
                         fault = CommunicationTimeoutError(
                             f"robot at {self.ip} stopped answering: no state for {silent * 1e3:.0f} ms "
                             f"(watchdog {opts.watchdog_timeout * 1e3:.0f} ms) after cycle {int(ctrl[C_CYCLE])}; "
                             "streaming stopped, nothing more sent")
-                        fault.silence = silent
                         break
                 elif ctrl[C_CYCLE] == 0 and now - t_sent > self.connect_timeout:
                     fault = CommunicationTimeoutError(f"robot at {self.ip} did not start the motion within "
