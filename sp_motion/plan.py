@@ -523,21 +523,25 @@ class PickPlanner:
                 return PickPlan(robot, grasp, traj, list(traj.segments), events, k,
                                 [outcomes[id(x)] for x in cands], poses.as_dict(), dict(clock.ms), d,
                                 c, q_start, waypoints, report)
-        failed = [outcomes[id(x)] for x in cands if outcomes[id(x)].status == "failed"]
+        raise self._no_feasible_pick(grasp, [outcomes[id(x)] for x in cands if outcomes[id(x)].status == "failed"])
+
+    def _no_feasible_pick(self, grasp: Grasp, failed: list[CandidateOutcome]) -> NoFeasibleCandidateError:
+        """The error when every candidate failed: "unreachable" with the best IK residual if
+        every failure was an IK one, else the tier-0 reasons (collision, line, timing)."""
+        p, name = grasp.point, self.robot.name
         reasons = {o.name: o.reason for o in failed}
-        p = grasp.point
         residuals = [o.residual for o in failed if o.residual is not None]
         best = min(residuals, key=lambda r: r[0]) if residuals else None
         where = f"the grasp at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m"
         if len(residuals) == len(failed) and best is not None:
-            msg = (f"{where} is unreachable for {robot.name}: best IK residual {best[0] * 1e3:.1f} mm / "
+            msg = (f"{where} is unreachable for {name}: best IK residual {best[0] * 1e3:.1f} mm / "
                    f"{math.degrees(best[1]):.2f}° over {len(failed)} candidates")
         else:
             shown = [o for o in failed if o.candidate.tier == 0] or failed[:2]
-            msg = (f"no feasible pick for {where} with {robot.name}: "
+            msg = (f"no feasible pick for {where} with {name}: "
                    + "; ".join(f"{o.name}: {o.reason}" for o in shown)
                    + (f" (+{len(failed) - len(shown)} more candidates failed)" if len(failed) > len(shown) else ""))
-        raise NoFeasibleCandidateError(msg, reasons=reasons, residual=best)
+        return NoFeasibleCandidateError(msg, reasons=reasons, residual=best)
 
 
 _PLANNERS: dict[tuple, PickPlanner] = {}
