@@ -106,6 +106,8 @@ def test_demo_grasps_plots_and_html(demo):
     (["--execute"], "--execute needs --robot-ip"),
     (["--execute", "--robot-ip", "127.0.0.9", "--robot", "ur5"], "FR3 only"),
     (["--config", "/nonexistent.yaml"], "nonexistent.yaml"),
+    (["--fps", "0"], "--fps must be a positive number"),
+    (["--stem", "99999"], "99999"),
 ])
 def test_demo_bad_input_is_one_line(args, message, tmp_path):
     r = _run("--out", str(tmp_path), *args, timeout=120)

@@ -309,3 +309,18 @@ def test_ur5_gripper_boxes_close_and_its_palm_stays():
              for n in names}
     assert sorted(np.round(list(moved.values()), 6)) == pytest.approx(
         [0.0, robot.gripper.max_opening / 2, robot.gripper.max_opening / 2], abs=1e-6)
+
+
+def test_bad_images_and_paths_are_typed_errors(camera, plan, tmp_path):
+    from sp_motion.errors import CameraError
+
+    depth = np.full((camera.height, camera.width), 700, np.uint16)
+    with pytest.raises(CameraError, match="depth image is 320x240"):
+        point_cloud(None, depth[::2, ::2], camera)
+    with pytest.raises(InputError, match="RGB image is 320x240"):
+        point_cloud(np.zeros((240, 320, 3), np.uint8), depth, camera)
+    with pytest.raises(InputError, match="stride"):
+        point_cloud(None, depth, camera, stride=0)
+    (tmp_path / "taken").mkdir()
+    with pytest.raises(VisualizationError, match="cannot write the HTML"):
+        export_html(plan, None, tmp_path / "taken", geometry="collision", fps=5)

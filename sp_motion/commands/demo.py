@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 from pathlib import Path
 
@@ -121,7 +122,11 @@ def run(args: argparse.Namespace) -> int:
 
     stages = _Stages()
     t_all = time.perf_counter()
+    if not (math.isfinite(args.fps) and args.fps > 0):
+        raise InputError(f"--fps must be a positive number of keyframes per second, got {args.fps}")
     out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out} is a file; give a folder for the demo's outputs")
     out.mkdir(parents=True, exist_ok=True)
     folder = Path(args.scene) if args.scene else DEMO_SCENE
     if not folder.is_dir():

@@ -222,6 +222,13 @@ def point_cloud(rgb: np.ndarray, depth: np.ndarray, camera, stride: int = 4) -> 
     points (N, 3) metres and colours (N, 3) in [0, 1] from ``rgb``; holes are dropped."""
     from perception.deproject import depth_to_metres
 
+    if int(stride) < 1:
+        raise InputError(f"point cloud stride must be a positive integer, got {stride}")
+    stride = int(stride)
+    camera.check_image(np.shape(depth), "depth image")
+    if rgb is not None and np.shape(rgb)[:2] != np.shape(depth)[:2]:
+        raise InputError(f"RGB image is {np.shape(rgb)[1]}x{np.shape(rgb)[0]} but the depth image is "
+                         f"{np.shape(depth)[1]}x{np.shape(depth)[0]}")
     z = depth_to_metres(depth, camera)[::stride, ::stride]
     v, u = np.mgrid[0:depth.shape[0]:stride, 0:depth.shape[1]:stride]
     ok = np.isfinite(z)

@@ -13,7 +13,7 @@ import meshcat
 import meshcat.animation
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, VisualizationError
 from .animation import Carry, grasp_time, gripper_width, plan_animation, sample_times
 from .html import finish_html
 from .offline import offline_visualizer
@@ -161,8 +161,12 @@ class PickViewer:
     def save_html(self, path: str | Path, caption: str | None = None, compress: bool = True) -> Path:
         """Write :meth:`html` to ``path``; returns it."""
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(self.html(caption, compress), encoding="utf-8")
+        page = self.html(caption, compress)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(page, encoding="utf-8")
+        except OSError as exc:
+            raise VisualizationError(f"cannot write the HTML to {path}: {exc.strerror or exc}") from exc
         return path
 
     @property
