@@ -1,7 +1,6 @@
 """Robot YAMLs -> pinocchio models with a TCP frame, datasheet limits, gripper."""
 
 import numpy as np
-import pinocchio as pin
 import pytest
 
 from sp_motion.errors import RobotModelError, UnknownRobotError
