@@ -152,6 +152,8 @@ def test_scene_layers_and_bad_input(camera):
         draw_polyline(vis["x"], [[0, 0, 0]])
     with pytest.raises(InputError):
         viewer.show_scene("not a scene")
+    with pytest.raises(InputError, match="needs a PickPlan"):
+        viewer.show_plan(None)
 
 
 def test_candidates_show_the_chosen_one_and_why_others_lost(plan):

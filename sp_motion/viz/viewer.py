@@ -83,10 +83,12 @@ class PickViewer:
                   play: bool = True, repetitions: int = 1) -> dict:
         """Draw ``plan``'s candidates, straight segments and TCP path, put the robot at its
         start and (``animate``) load its animation; returns the candidate reasons."""
+        traj = getattr(plan, "trajectory", plan)
+        if not (hasattr(traj, "sample") and hasattr(traj, "duration")):
+            raise InputError(f"show_plan needs a PickPlan, PlanFile or PlanSequence, got {type(plan).__name__}")
         self.plan = plan
         node = self.vis["plan"]
         node.delete()
-        traj = getattr(plan, "trajectory", plan)
         duration = float(traj.duration)
         reasons = {}
         if getattr(plan, "candidates", None):
