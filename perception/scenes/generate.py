@@ -62,7 +62,8 @@ from sp_motion.errors import InputError, SceneError
 
 from . import clutter as clutter_mod
 from .noise import DepthNoise, apply_color_noise, apply_depth_noise
-from .render import Lighting, MeshData, quat_from_matrix, RenderObject, SceneModel, fovy_for_focal, intrinsics, render
+from .render import (Lighting, MeshData, quat_from_matrix, RenderObject, RenderOutput, SceneModel,
+                     fovy_for_focal, intrinsics, render)
 from .textures import SOILS, skin_texture, soil_texture
 from .tuber import TuberMesh, sample_tuber
 
@@ -433,6 +434,85 @@ def _config(config: SceneConfig | None, width: int | None, height: int | None) -
     return cfg
 
 
+def _tuber_gt(tb: Tuber, out: RenderOutput, K: dict, T_bc: np.ndarray, occluder: np.ndarray) -> dict:
+    """Ground truth of one tuber (gt/STEM.json entry) from the render ``out`` (pixels, camera
+    and base frame, metres); ``occluder`` marks pixels showing anything but the soil."""
+    inst = out.instance
+    H, W = inst.shape
+    T_cb = np.linalg.inv(T_bc)
+    k = tb.id
+    V = tb.vertices_base()
+    F = tb.mesh.faces
+    sel = inst == k
+    vis = int(sel.sum())
+    # Unburied projected area from the exact clipped mesh, on a padded canvas.
+    polys = _clip_triangles_above(V, F)
+    pc = V @ T_cb[:3, :3].T + T_cb[:3, 3]
+    uu = K["fx"] * pc[:, 0] / pc[:, 2] + K["cx"]
+    vv = K["fy"] * pc[:, 1] / pc[:, 2] + K["cy"]
+    bu0, bv0 = int(np.floor(uu.min())) - 1, int(np.floor(vv.min())) - 1
+    bu1, bv1 = int(np.ceil(uu.max())) + 1, int(np.ceil(vv.max())) + 1
+    sil_box = _silhouette(polys, T_cb, K, (bu0, bv0, bu1, bv1))
+    sil_in = np.zeros((H, W), bool)  # the part inside the image
+    iu0, iv0, iu1, iv1 = max(bu0, 0), max(bv0, 0), min(bu1, W - 1), min(bv1, H - 1)
+    if iu0 <= iu1 and iv0 <= iv1:
+        sil_in[iv0:iv1 + 1, iu0:iu1 + 1] = sil_box[iv0 - bv0:iv1 - bv0 + 1, iu0 - bu0:iu1 - bu0 + 1]
+    projected = int(sil_box.sum())
+    cut = projected - int(sil_in.sum())
+    # Pixels of the silhouette (shrunk by 1 px against rasterization differences) showing
+    # another object in front.
+    core = cv2.erode(sil_in.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    occ = int(np.sum(core & ~sel & occluder))
+    on_border = bool(vis and (sel[0].any() or sel[-1].any() or sel[:, 0].any() or sel[:, -1].any()))
+    touches_border = on_border or cut > 0
+    denom = vis + occ + cut
+    vis_frac = vis / denom if denom else 0.0
+    tri = V[F]
+    areas = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    buried = float(np.sum(areas * (tri[:, :, 2] < 0).mean(1)) / areas.sum())
+    axis_b = tb.R[:, 0]
+    axis_c = T_cb[:3, :3] @ axis_b
+    if axis_c[0] < -1e-9 or (abs(axis_c[0]) <= 1e-9 and axis_c[1] < 0):
+        axis_c, axis_b = -axis_c, -axis_b
+    g = {"id": k, "visible_px": vis}
+    if vis:
+        mom = cv2.moments(sel.astype(np.uint8), binaryImage=True)
+        u, v = mom["m10"] / mom["m00"], mom["m01"] / mom["m00"]
+        z = _depth_at(out.depth_m, inst, k, u, v)
+        p_c = _deproject(u, v, z, K)
+        ur, vr = min(max(int(round(u)), 0), W - 1), min(max(int(round(v)), 0), H - 1)
+        outside = bool(inst[vr, ur] != k)
+        g.update(pixel=_r([u, v], 4), point_camera=_r(p_c), point_base=_r(T_bc[:3, :3] @ p_c + T_bc[:3, 3]),
+                 centroid_outside=outside, nearest_contour_pixel=None, point_nearest_camera=None,
+                 point_nearest_base=None)
+        if outside:
+            ys, xs = np.nonzero(sel)
+            i = int(np.argmin((xs - u) ** 2 + (ys - v) ** 2))
+            pn = _deproject(xs[i], ys[i], float(out.depth_m[ys[i], xs[i]]), K)
+            g.update(nearest_contour_pixel=[int(xs[i]), int(ys[i])], point_nearest_camera=_r(pn),
+                     point_nearest_base=_r(T_bc[:3, :3] @ pn + T_bc[:3, 3]))
+        ys, xs = np.nonzero(sel)
+        g["bbox"] = [int(xs.min()), int(ys.min()), int(xs.max()), int(ys.max())]
+        ring = cv2.dilate(sel.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) & ~sel
+        g["adjacent_ids"] = sorted(int(a) for a in np.unique(inst[ring]) if a not in (0, k))
+    else:
+        g.update(pixel=None, point_camera=None, point_base=None, centroid_outside=False,
+                 nearest_contour_pixel=None, point_nearest_camera=None, point_nearest_base=None,
+                 bbox=None, adjacent_ids=[])
+    m = tb.mesh
+    g.update(
+        axis_camera=_r(axis_c), axis_base=_r(axis_b), length_m=round(m.length_m, 6), width_m=round(m.width_m, 6),
+        shape_class=m.shape_class, curvature=round(m.spec.curvature, 5),
+        sagitta_m=round(m.sagitta_m, 6),
+        visible_fraction=round(vis_frac, 4), buried_fraction=round(buried, 4), unburied_px=vis + occ + cut,
+        projected_px=projected,
+        occluded_px=occ, cut_px=cut, touches_border=touches_border,
+        fully_visible=bool(not touches_border and vis_frac >= FULLY_VISIBLE_FRACTION),
+        placement=tb.placement, pose_base=[_r(row, 9) for row in tb.pose],
+    )
+    return g
+
+
 def generate_scene(rng_or_seed=0, width: int | None = None, height: int | None = None,
                    config: SceneConfig | None = None) -> Scene:
     """Sample, render and annotate one scene (size: width/height, else config's, else 640x480).
@@ -500,82 +580,11 @@ def generate_scene(rng_or_seed=0, width: int | None = None, height: int | None =
               "T_base_camera": [_r(row, 9) for row in T_bc]}  # ideal pinhole: no distortion key
 
     soil_gid = 0
-    T_cb = np.linalg.inv(T_bc)
     occluder = (out.geom_ids >= 0) & (out.geom_ids != soil_gid)
     tubers_gt, meshes = [], {}
     for tb in bed.tubers:
-        k = tb.id
-        V = tb.vertices_base()
-        F = tb.mesh.faces
-        meshes[k] = (V, F, tb.mesh.texcoords)
-        sel = inst == k
-        vis = int(sel.sum())
-        # Unburied projected area from the exact clipped mesh, on a padded canvas.
-        polys = _clip_triangles_above(V, F)
-        pc = V @ T_cb[:3, :3].T + T_cb[:3, 3]
-        uu = K["fx"] * pc[:, 0] / pc[:, 2] + K["cx"]
-        vv = K["fy"] * pc[:, 1] / pc[:, 2] + K["cy"]
-        bu0, bv0 = int(np.floor(uu.min())) - 1, int(np.floor(vv.min())) - 1
-        bu1, bv1 = int(np.ceil(uu.max())) + 1, int(np.ceil(vv.max())) + 1
-        sil_box = _silhouette(polys, T_cb, K, (bu0, bv0, bu1, bv1))
-        sil_in = np.zeros((H, W), bool)  # the part inside the image
-        iu0, iv0, iu1, iv1 = max(bu0, 0), max(bv0, 0), min(bu1, W - 1), min(bv1, H - 1)
-        if iu0 <= iu1 and iv0 <= iv1:
-            sil_in[iv0:iv1 + 1, iu0:iu1 + 1] = sil_box[iv0 - bv0:iv1 - bv0 + 1, iu0 - bu0:iu1 - bu0 + 1]
-        projected = int(sil_box.sum())
-        cut = projected - int(sil_in.sum())
-        # Pixels of the silhouette (shrunk by 1 px against rasterization differences) showing
-        # another object in front.
-        core = cv2.erode(sil_in.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-        occ = int(np.sum(core & ~sel & occluder))
-        on_border = bool(vis and (sel[0].any() or sel[-1].any() or sel[:, 0].any() or sel[:, -1].any()))
-        touches_border = on_border or cut > 0
-        denom = vis + occ + cut
-        vis_frac = vis / denom if denom else 0.0
-        tri = V[F]
-        areas = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-        buried = float(np.sum(areas * (tri[:, :, 2] < 0).mean(1)) / areas.sum())
-        axis_b = tb.R[:, 0]
-        axis_c = T_cb[:3, :3] @ axis_b
-        if axis_c[0] < -1e-9 or (abs(axis_c[0]) <= 1e-9 and axis_c[1] < 0):
-            axis_c, axis_b = -axis_c, -axis_b
-        g = {"id": k, "visible_px": vis}
-        if vis:
-            mom = cv2.moments(sel.astype(np.uint8), binaryImage=True)
-            u, v = mom["m10"] / mom["m00"], mom["m01"] / mom["m00"]
-            z = _depth_at(out.depth_m, inst, k, u, v)
-            p_c = _deproject(u, v, z, K)
-            ur, vr = min(max(int(round(u)), 0), W - 1), min(max(int(round(v)), 0), H - 1)
-            outside = bool(inst[vr, ur] != k)
-            g.update(pixel=_r([u, v], 4), point_camera=_r(p_c), point_base=_r(T_bc[:3, :3] @ p_c + T_bc[:3, 3]),
-                     centroid_outside=outside, nearest_contour_pixel=None, point_nearest_camera=None,
-                     point_nearest_base=None)
-            if outside:
-                ys, xs = np.nonzero(sel)
-                i = int(np.argmin((xs - u) ** 2 + (ys - v) ** 2))
-                pn = _deproject(xs[i], ys[i], float(out.depth_m[ys[i], xs[i]]), K)
-                g.update(nearest_contour_pixel=[int(xs[i]), int(ys[i])], point_nearest_camera=_r(pn),
-                         point_nearest_base=_r(T_bc[:3, :3] @ pn + T_bc[:3, 3]))
-            ys, xs = np.nonzero(sel)
-            g["bbox"] = [int(xs.min()), int(ys.min()), int(xs.max()), int(ys.max())]
-            ring = cv2.dilate(sel.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) & ~sel
-            g["adjacent_ids"] = sorted(int(a) for a in np.unique(inst[ring]) if a not in (0, k))
-        else:
-            g.update(pixel=None, point_camera=None, point_base=None, centroid_outside=False,
-                     nearest_contour_pixel=None, point_nearest_camera=None, point_nearest_base=None,
-                     bbox=None, adjacent_ids=[])
-        m = tb.mesh
-        g.update(
-            axis_camera=_r(axis_c), axis_base=_r(axis_b), length_m=round(m.length_m, 6), width_m=round(m.width_m, 6),
-            shape_class=m.shape_class, curvature=round(m.spec.curvature, 5),
-            sagitta_m=round(m.sagitta_m, 6),
-            visible_fraction=round(vis_frac, 4), buried_fraction=round(buried, 4), unburied_px=vis + occ + cut,
-            projected_px=projected,
-            occluded_px=occ, cut_px=cut, touches_border=touches_border,
-            fully_visible=bool(not touches_border and vis_frac >= FULLY_VISIBLE_FRACTION),
-            placement=tb.placement, pose_base=[_r(row, 9) for row in tb.pose],
-        )
-        tubers_gt.append(g)
+        meshes[tb.id] = (tb.vertices_base(), tb.mesh.faces, tb.mesh.texcoords)
+        tubers_gt.append(_tuber_gt(tb, out, K, T_bc, occluder))
 
     counts = {kind: sum(1 for it in items if it.kind == kind) for kind in clutter_mod.CLUTTER_KINDS}
     gt = {
