@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -108,26 +109,59 @@ class PlanConfig:
     def __post_init__(self) -> None:
         self.validate()
 
+    def _check_types(self) -> None:
+        """Each field has its annotated kind (bool, int, float, str, list of floats, or None
+        where optional): a YAML value of the wrong kind is an InputError, not a traceback
+        later (and a string such as "no" is not taken as true)."""
+        for f in dataclasses.fields(self):
+            v, kind = getattr(self, f.name), f.type.replace(" | None", "")
+            if v is None:
+                if f.type.endswith("| None"):
+                    continue
+                raise InputError(f"config {f.name} must be set (got null)")
+            if kind == "bool":
+                ok = isinstance(v, (bool, np.bool_))
+            elif kind == "int":
+                ok = isinstance(v, numbers.Integral) and not isinstance(v, (bool, np.bool_))
+            elif kind == "float":
+                ok = isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
+            elif kind == "str":
+                ok = isinstance(v, str)
+            else:  # list[float]
+                ok = isinstance(v, (list, tuple, np.ndarray)) and all(
+                    isinstance(x, numbers.Real) and not isinstance(x, (bool, np.bool_)) for x in v)
+            if not ok:
+                what = {"bool": "true or false", "int": "an integer", "float": "a number",
+                        "str": "a string"}.get(kind, "a list of numbers")
+                raise InputError(f"config {f.name} must be {what}, got {v!r}")
+            if kind == "int":
+                setattr(self, f.name, int(v))
+            elif kind == "bool":
+                setattr(self, f.name, bool(v))
+
     def validate(self) -> "PlanConfig":
         """Raise InputError naming the first bad field."""
+        self._check_types()
         pos = ("approach_distance", "min_approach_distance", "lift_height", "cartesian_speed",
                "cartesian_step", "max_joint_step", "line_tolerance", "transfer_check_step", "dt")
         for name in pos:
             v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+            if not math.isfinite(v) or v <= 0:
                 raise InputError(f"config {name} must be a positive number, got {v!r}")
         nonneg = ("collision_margin", "self_collision_margin", "finger_soil_depth",
-                  "gripper_open_margin", "grip_squeeze")
+                  "gripper_open_margin", "grip_squeeze", "grip_width", "gripper_close_duration")
         for name in nonneg:
             v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+            if v is None:  # optional: derived from the grasp / gripper
+                continue
+            if not math.isfinite(v) or v < 0:
                 raise InputError(f"config {name} must be a non-negative number, got {v!r}")
         if self.min_approach_distance > self.approach_distance:
             raise InputError(f"config min_approach_distance ({self.min_approach_distance}) exceeds "
                              f"approach_distance ({self.approach_distance})")
         for name in ("velocity_scaling", "acceleration_scaling", "timing_safety"):
             v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not (0 < v <= 1):
+            if not (0 < v <= 1):
                 raise InputError(f"config {name} must be in (0, 1], got {v!r}")
         if self.approach_mode not in APPROACH_MODES:
             raise InputError(f"config approach_mode must be one of {', '.join(APPROACH_MODES)}, "
@@ -146,8 +180,6 @@ class PlanConfig:
             if not all(math.isfinite(x) for x in v):
                 raise InputError(f"config {name} must be finite angles")
             setattr(self, name, v)
-        if self.gripper_close_duration is not None and not (self.gripper_close_duration >= 0):
-            raise InputError("config gripper_close_duration must be >= 0 s")
         for name in ("timing_gridpoints", "line_gridpoints"):
             v = getattr(self, name)
             if v is not None and (not isinstance(v, int) or v < 2):
@@ -478,6 +510,9 @@ class PickPlanner:
         if grasp.width is not None and grasp.width > robot.gripper.max_opening:
             raise InputError(f"object width {grasp.width * 1e3:.0f} mm exceeds the {robot.name} gripper's "
                              f"max opening {robot.gripper.max_opening * 1e3:.0f} mm")
+        if c.grip_width is not None and c.grip_width > self._open_width(grasp):
+            raise InputError(f"config grip_width {c.grip_width * 1e3:.0f} mm exceeds the opening before the "
+                             f"grasp ({self._open_width(grasp) * 1e3:.0f} mm): the gripper would open to 'close'")
         q_start = validate_start(robot, robot.q_home if q_start is None else q_start)
         if self.collision is not None and self.collision.in_collision(q_start):
             contacts = self.collision.contacts(q_start)

@@ -225,9 +225,21 @@ def test_plan_config_yaml_round_trip_and_validation(tmp_path):
                        ({"approach_mode": "sideways"}, "approach_mode"),
                        ({"retreat": [0, 0]}, "retreat"),
                        ({"lift_height": float("nan")}, "lift_height"),
-                       ({"colour": "red"}, "unknown plan config keys")):
+                       ({"colour": "red"}, "unknown plan config keys"),
+                       # wrong YAML kinds: typed errors, and "no" is not taken as true
+                       ({"symmetric": "no"}, "symmetric must be true or false"),
+                       ({"grip_width": "abc"}, "grip_width must be a number"),
+                       ({"grip_width": -0.01}, "grip_width must be a non-negative"),
+                       ({"ik_random_seeds": 1.5}, "ik_random_seeds must be an integer"),
+                       ({"approach_distance": True}, "approach_distance must be a number"),
+                       ({"retreat": "abc"}, "retreat must be a list of numbers"),
+                       ({"tilt_offsets_deg": "ab"}, "tilt_offsets_deg must be a list"),
+                       ({"gripper_close_duration": "x"}, "gripper_close_duration must be a number"),
+                       ({"approach_tilt_deg": None}, "approach_tilt_deg must be set")):
         with pytest.raises(InputError, match=match):
             PlanConfig.from_dict(bad)
+    with pytest.raises(InputError, match="grip_width 50 mm exceeds the opening"):
+        plan_pick("fr3", Grasp([0.5, 0.0, 0.03], [1, 0, 0], width=0.02), config=PlanConfig(grip_width=0.05))
 
 
 def test_velocity_scaling_slows_the_plan():
