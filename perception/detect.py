@@ -77,6 +77,7 @@ class DetectConfig:
 class Detection:
     """One instance and what became of it; ``reason`` is None for an accepted grasp.
 
+    ``pixel`` is the grasp pixel (u, v) = (column, row); ``axis_px`` the unit image axis (du, dv).
     Camera-frame values are in the optical frame (metres); ``*_base`` in the robot base frame.
     ``width_m`` is the tuber's maximum diameter W (Table 4), ``grasp_width_m`` the cross-section
     AB through the grasp pixel (what the gripper closes on).
@@ -124,6 +125,7 @@ class DetectionResult:
 
     @property
     def grasps(self) -> list[Grasp]:
+        """One :class:`sp_motion.Grasp` per accepted detection (base frame, metres), best first."""
         return [d.grasp for d in self.detections]
 
     def labels(self) -> np.ndarray:
@@ -131,6 +133,8 @@ class DetectionResult:
         return render_labels([d.instance for d in self.detections + self.rejected], self.image_shape)
 
     def to_dict(self) -> dict[str, Any]:
+        """The ``sp-motion detect`` JSON: pixels (u, v) = (column, row), ``*_camera`` in the
+        optical frame, ``*_base`` in the robot base frame, metres."""
         return {"grasps": [d.to_json() for d in self.detections],
                 "rejected": [d.to_json() for d in self.rejected]}
 
