@@ -43,7 +43,10 @@ def test_solution_respects_hard_joint_limits():
     T_out = pin.SE3(pin.utils.rotate("z", 0.2), np.zeros(3)) * T
     res = ik.solve(T_out, q)
     assert np.all(r.limits.within(res.q))
-    # but its wrist/elbow redundancy may or may not reach it: either way the limits hold
+    # the solver's margin (limit_margin inside the datasheet range) holds too, and joint 1 is
+    # pushed onto that bound, not past it; the wrist/elbow redundancy may or may not reach it
+    assert np.all(res.q >= ik.q_lower) and np.all(res.q <= ik.q_upper)
+    assert res.q[0] == pytest.approx(ik.q_upper[0], abs=1e-9)
 
 
 def test_unreachable_gives_typed_error_with_residual():
