@@ -262,3 +262,11 @@ def test_full_fr3_pick_executes_grasps_and_lifts(sim, driver, tmp_path):
     assert _object_z(sim) - z0 > 0.1
     # the open event ran at the start, before any motion
     assert opened.issued_at == 0.0
+
+
+def test_execute_output_paths_checked_before_any_connection(tmp_path, capsys):
+    from sp_motion.cli import main
+
+    rc = main(["execute", str(tmp_path / "p.json"), "--robot-ip", free_loopback_address(), "--log", str(tmp_path)])
+    err = capsys.readouterr().err.strip()
+    assert rc == 1 and err == f"error: --log {tmp_path} is a directory; give a file path"

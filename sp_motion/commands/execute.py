@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from pathlib import Path
 
 from ..errors import InputError
 
@@ -40,6 +41,9 @@ def run(args: argparse.Namespace) -> int:
     from ..drivers import ExecutionOptions, execute_plan
     from ..errors import DriverError
 
+    for flag, path in (("--log", args.log), ("--report", args.report)):
+        if path and Path(path).is_dir():  # found out before the motion, not after it
+            raise InputError(f"{flag} {path} is a directory; give a file path")
     if args.speed_scaling > 1.0:
         raise InputError(f"--speed-scaling must be in (0, 1], got {args.speed_scaling}")
     overrides = {"speed_scaling": args.speed_scaling}
