@@ -223,7 +223,9 @@ class PlanConfig:
 @dataclass
 class CandidateOutcome:
     """What happened to one candidate: ``status`` "chosen" | "feasible" | "failed" |
-    "not evaluated"; ``reason`` in words; ``cost`` (s-like joint-space distance, lower = better)."""
+    "not evaluated"; ``reason`` in words; ``cost`` (s: lower bound of the transfer time from
+    the start to its pre-grasp, the slowest joint at full speed; lower = better);
+    ``approach_distance`` (m) used; ``residual`` (m, rad) of a failed pre-grasp IK."""
 
     candidate: GraspCandidate
     status: str
