@@ -14,6 +14,9 @@ from .camera import Camera
 from .geometry import Instance2D
 
 
+MAX_FLOAT_DEPTH_M = 50.0
+
+
 def depth_to_metres(depth: np.ndarray, camera: Camera) -> np.ndarray:
     """Raw depth (H×W) → float32 metres with holes (0, negative, NaN, inf) as NaN.
 
@@ -32,6 +35,14 @@ def depth_to_metres(depth: np.ndarray, camera: Camera) -> np.ndarray:
     else:
         raise ImageError(f"depth must be integer or float, got dtype {d.dtype}")
     z[~(z > 0) | ~np.isfinite(z)] = np.nan
+    # RGB-D sensors see at most ~10-20 m: a float map of hundreds is millimetres, which would
+    # put every grasp hundreds of metres away.
+    sample = z[::8, ::8]  # enough pixels for the median, ~1/64 of the cost
+    if np.issubdtype(d.dtype, np.floating) and np.isfinite(sample).any():
+        median = float(np.nanmedian(sample))
+        if median > MAX_FLOAT_DEPTH_M:
+            raise ImageError(f"float depth is read as metres but its median is {median:.0f} "
+                             "(millimetres? divide by 1000, or pass the raw uint16 image)")
     return z
 
 

@@ -33,6 +33,9 @@ def test_depth_png_units_and_holes():
     assert f[0, 0] == pytest.approx(0.7) and np.isnan(f[0, 1]) and np.isnan(f[1, 0]) and np.isnan(f[1, 1])
     with pytest.raises(ImageError, match="single-channel"):
         depth_to_metres(np.zeros((4, 4, 3), np.uint16), CAM)
+    with pytest.raises(ImageError, match="millimetres"):                    # float mm, not metres
+        depth_to_metres(np.full((4, 4), 700.0, np.float32), CAM)
+    assert np.isnan(depth_to_metres(np.zeros((4, 4), np.float32), CAM)).all()   # all holes: fine
 
 
 def test_window_median_skips_holes_and_grows(tilted):
