@@ -432,10 +432,12 @@ class PickPlanner:
         traj = Trajectory.from_pieces(pieces)
         clock.add("timing", t)
 
-        # the lines are followed along the timing spline between their waypoints: check that too
+        # the lines are followed along the timing spline between their waypoints: check that too.
+        # Only approach and lift touch the grasp: the retreat keeps the fingers out of the soil.
         t = time.perf_counter()
         for name, piece in timed.items():
-            self._collision_free(piece.sample_path(c.transfer_check_step), name, near_grasp=True)
+            self._collision_free(piece.sample_path(c.transfer_check_step), name,
+                                 near_grasp=name in ("approach", "lift"))
         clock.add("collision", t)
         seg = {s.name: s for s in traj.segments}
         events = [GripperEvent(0.0, "open", open_w), GripperEvent(seg["grasp"].t_start, "close", grip_w)]

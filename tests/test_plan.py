@@ -277,6 +277,17 @@ def test_fingers_may_enter_the_soil_but_not_the_hand():
         plan_pick(robot, Grasp([0.5, 0.0, -0.04], [1, 0, 0]))
 
 
+def test_retreat_may_not_drag_the_fingers_through_the_soil():
+    """Only approach and lift are near the grasp: a retreat that comes back down to 1 cm into
+    the soil is a collision, one that stays 6 cm above it is fine."""
+    robot = load_robot("fr3")
+    g = Grasp([0.5, 0.0, 0.03], [1, 0, 0], width=0.04)
+    ok = plan_pick(robot, g, config=PlanConfig(retreat=[0.05, 0.0, -0.12], tilt_offsets_deg=[]))
+    assert ok.poses["retreat"].translation[2] == pytest.approx(0.06)
+    with pytest.raises(NoFeasibleCandidateError, match="retreat collides.*ground"):
+        plan_pick(robot, g, config=PlanConfig(retreat=[0.05, 0.0, -0.19], tilt_offsets_deg=[]))
+
+
 def test_transfer_goes_via_home_when_the_straight_line_collides():
     """From this start (found by a random search) the straight joint-space transfer to the
     pre-grasp hits the robot itself or the ground; the planner goes start -> home -> pre-grasp,
