@@ -281,6 +281,18 @@ def test_demo_scene_is_bundled_and_reachable():
         assert (DEMO / "mesh" / stem / f"tuber_{t['id']}.obj").is_file()
 
 
+def test_a_run_split_with_start_lists_every_stem(tmp_path):
+    kw = dict(seed=3, width=96, height=72, progress=False)
+    generate_dataset(tmp_path, 1, start=0, **kw)
+    generate_dataset(tmp_path, 2, start=1, **kw)
+    index = json.loads((tmp_path / "index.json").read_text())
+    assert list_stems(tmp_path) == ["00000", "00001", "00002"] and index["n"] == 3
+    n_gt = sum(len(load_scene(tmp_path, s).tubers) for s in list_stems(tmp_path))
+    assert sum(index["shape_classes"].values()) == n_gt
+    generate_dataset(tmp_path, 1, **{**kw, "seed": 4})     # other settings: a new index
+    assert list_stems(tmp_path) == ["00000"]
+
+
 def test_load_scene_names_the_bad_file(tmp_path):
     import shutil
 

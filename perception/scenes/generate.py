@@ -682,9 +682,30 @@ def generate_dataset(out_dir: str | Path, n: int, seed: int = 0, width: int | No
     settings = {k: (dataclasses.asdict(v) if dataclasses.is_dataclass(v) else v) for k, v in cfg.__dict__.items()}
     index = {"generator": GENERATOR, "seed": seed, "n": n, "start": start, "width": cfg.width, "height": cfg.height,
              "labelme": labelme, "meshes": meshes, "clean_depth": clean_depth, "stems": stems, "shape_classes": dict(sorted(classes.items())),
-             "config": settings}
+             "config": json.loads(json.dumps(settings))}
+    _merge_split_run(out, index)
     (out / "index.json").write_text(json.dumps(index, indent=1) + "\n")
     return stems
+
+
+def _merge_split_run(out: Path, index: dict) -> None:
+    """Extend ``index`` by the stems of an earlier run into ``out`` with the same settings
+    (a run split with --start); an index of other settings is replaced, as before."""
+    try:
+        old = json.loads((out / "index.json").read_text())
+    except (OSError, ValueError):
+        return
+    same = ("generator", "seed", "width", "height", "labelme", "meshes", "clean_depth", "config")
+    if not isinstance(old, dict) or any(old.get(k) != index[k] for k in same):
+        return
+    stems = sorted(set(old.get("stems", [])) | set(index["stems"]))
+    classes: dict[str, int] = {}
+    for stem in stems:  # recount from the gt files: the runs may overlap
+        gt = out / "gt" / f"{stem}.json"
+        for t in json.loads(gt.read_text())["tubers"] if gt.is_file() else []:
+            classes[t["shape_class"]] = classes.get(t["shape_class"], 0) + 1
+    index.update(stems=stems, n=len(stems), start=min(int(s) for s in stems),
+                 shape_classes=dict(sorted(classes.items())))
 
 
 # The bundled demo scene (perception/assets/demo_scene): a few tubers, one bent, where the
