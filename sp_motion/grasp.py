@@ -20,6 +20,16 @@ def _vec3(name: str, value: Any) -> np.ndarray:
     return v
 
 
+def _number(name: str, value: Any) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be a number, got {value!r}") from None
+    if not np.isfinite(v):
+        raise InputError(f"{name} must be finite, got {v}")
+    return v
+
+
 @dataclass
 class Grasp:
     """A 3D grasp point and the object's principal axis.
@@ -59,14 +69,24 @@ class Grasp:
             raise InputError("grasp axis must be non-zero")
         self.axis = axis / n
         if self.width is not None:
-            self.width = float(self.width)
-            if not np.isfinite(self.width) or self.width <= 0:
+            self.width = _number("grasp width", self.width)
+            if self.width <= 0:
                 raise InputError(f"grasp width must be a positive number of metres, got {self.width}")
+        if self.length is not None:
+            self.length = _number("grasp length", self.length)
+            if self.length < 0:  # 0: a degenerate detection, kept (perception reports, not plans, it)
+                raise InputError(f"grasp length must be a non-negative number of metres, got {self.length}")
         if self.frame not in ("base", "camera"):
             raise InputError(f"grasp frame must be 'base' or 'camera', got {self.frame!r}")
         if self.camera_origin is not None:
             self.camera_origin = _vec3("camera origin", self.camera_origin)
-        self.score = float(self.score)
+        self.score = _number("grasp score", self.score)
+        if self.pixel is not None:
+            try:
+                u, v = (float(x) for x in self.pixel)
+            except (TypeError, ValueError):
+                raise InputError(f"grasp pixel must be (u, v), got {self.pixel!r}") from None
+            self.pixel = (u, v)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly dict (lists, not arrays)."""
@@ -85,8 +105,12 @@ class Grasp:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "Grasp":
+        """Inverse of :meth:`to_dict`; needs "point" and "axis" (InputError otherwise)."""
+        if not isinstance(d, dict):
+            raise InputError(f"a grasp must be a mapping, got {type(d).__name__}")
+        missing = [k for k in ("point", "axis") if k not in d]
+        if missing:
+            raise InputError(f"grasp is missing {', '.join(missing)}")
         known = {k: d[k] for k in ("point", "axis", "width", "frame", "shape_class", "score",
                                    "length", "camera_origin", "pixel", "meta") if k in d}
-        if known.get("pixel") is not None:
-            known["pixel"] = tuple(known["pixel"])
         return cls(**known)

@@ -107,3 +107,28 @@ def test_approach_distances_min_max():
         approach_distances(0.1, 0.2)
     with pytest.raises(InputError):
         approach_distances(float("nan"), 0.01)
+
+
+def test_grasp_dict_round_trip():
+    g = Grasp([0.5, 0.1, 0.03], [0.0, 2.0, 0.0], width=0.05, score=0.7, length=0.12, pixel=(320, 241),
+              camera_origin=[0.5, 0.0, 0.7], shape_class="A", meta={"id": 3})
+    back = Grasp.from_dict(g.to_dict())
+    np.testing.assert_array_equal(back.point, g.point)
+    np.testing.assert_array_equal(back.axis, [0.0, 1.0, 0.0])  # normalised
+    assert (back.width, back.score, back.length, back.pixel, back.shape_class, back.meta) == \
+        (0.05, 0.7, 0.12, (320.0, 241.0), "A", {"id": 3})
+
+
+@pytest.mark.parametrize("d, match", [
+    ({"point": [0.5, 0, 0]}, "missing axis"),
+    ([0.5, 0, 0], "must be a mapping"),
+    ({"point": [0.5, 0, 0], "axis": [1, 0, 0], "width": "wide"}, "width must be a number"),
+    ({"point": [0.5, 0, 0], "axis": [1, 0, 0], "width": float("nan")}, "width must be finite"),
+    ({"point": [0.5, 0, 0], "axis": [1, 0, 0], "length": -0.1}, "length must be a non-negative"),
+    ({"point": [0.5, 0, 0], "axis": [1, 0, 0], "score": "high"}, "score must be a number"),
+    ({"point": [0.5, 0, 0], "axis": [1, 0, 0], "score": float("inf")}, "score must be finite"),
+    ({"point": [0.5, 0, 0], "axis": [1, 0, 0], "pixel": [3]}, "pixel must be \\(u, v\\)"),
+])
+def test_bad_grasp_dicts_are_input_errors(d, match):
+    with pytest.raises(InputError, match=match):
+        Grasp.from_dict(d)
