@@ -8,7 +8,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from sp_motion.errors import ImageError
+from sp_motion.errors import ImageError, InputError
 
 from .camera import Camera
 from .geometry import Instance2D
@@ -67,6 +67,8 @@ def window_depth(depth_m: np.ndarray, inst: Instance2D, pixel: np.ndarray, half:
     The window grows (half-size ``half`` doubling up to ``max_half``) until it holds at least
     ``min_valid`` valid depths. Returns (z metres or NaN, number of depths used, half-size used).
     """
+    if half < 0 or min_valid < 1:
+        raise InputError(f"depth window needs half >= 0 and min_valid >= 1, got {half}, {min_valid}")
     H, W = depth_m.shape
     u, v = int(round(pixel[0])), int(round(pixel[1]))
     x, y, w, h = inst.bbox
@@ -82,7 +84,7 @@ def window_depth(depth_m: np.ndarray, inst: Instance2D, pixel: np.ndarray, half:
                 return float(np.median(z[sel])), n, hs
         if hs >= max_half:
             return float("nan"), 0, hs
-        hs = min(2 * hs, max_half)
+        hs = min(max(2 * hs, 1), max_half)  # from half = 0 too (doubling 0 never grew)
 
 
 def instance_points(depth_m: np.ndarray, camera: Camera, inst: Instance2D, erode: int = 2,

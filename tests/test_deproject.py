@@ -54,6 +54,9 @@ def test_window_median_skips_holes_and_grows(tilted):
     assert h2 > 3 and n2 >= 5 and z2 == pytest.approx(z0, abs=3e-3)
     empty = np.full_like(z, np.nan)
     assert np.isnan(window_depth(empty, inst, c)[0])
+    assert np.isnan(window_depth(empty, inst, c, half=0)[0])      # grows from a 1-px window too
+    z3, n3, h3 = window_depth(holed, inst, c, half=0, min_valid=1)
+    assert n3 >= 1 and h3 > 10 and np.isfinite(z3)                  # grew past the 21-px hole
 
 
 def test_window_uses_only_mask_pixels():
