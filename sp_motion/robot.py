@@ -303,8 +303,15 @@ class Robot:
         pairs: list[tuple[str, str]] = []
         if spec.get("srdf"):
             srdf = resolve_resource(spec["srdf"], base_dir)
-            rename = dict(spec.get("srdf_rename") or {})
-            for el in ET.parse(srdf).getroot().iter("disable_collisions"):
+            rename = spec.get("srdf_rename") or {}
+            if not (isinstance(rename, dict) and all(isinstance(x, str) for x in (*rename, *rename.values()))):
+                raise RobotModelError(f"{self.yaml_path}: srdf_rename must map name prefixes to prefixes, "
+                                      f"got {rename!r}")
+            try:
+                root = ET.parse(srdf).getroot()
+            except ET.ParseError as exc:
+                raise RobotModelError(f"{srdf}: not a valid SRDF ({exc})") from exc
+            for el in root.iter("disable_collisions"):
                 a, b = el.get("link1", ""), el.get("link2", "")
                 for old, new in rename.items():
                     a, b = a.replace(old, new), b.replace(old, new)
@@ -422,9 +429,16 @@ def _gripper(spec: dict, path: Path) -> GripperSpec:
         force=force,
         max_force=_positive(g, "max_force", path, force),
         speed=_positive(g, "speed", path, 0.05),
-        finger_joints=tuple(str(j) for j in g.get("finger_joints", []) or []),
-        finger_links=tuple(str(j) for j in g.get("finger_links", []) or []),
+        finger_joints=_names(g, "finger_joints", path),
+        finger_links=_names(g, "finger_links", path),
     )
+
+
+def _names(g: dict, key: str, path: Path) -> tuple[str, ...]:
+    v = g.get(key) or []
+    if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
+        raise RobotModelError(f"{path}: gripper.{key} must be a list of names, got {v!r}")
+    return tuple(v)
 
 
 def _tcp(spec: dict, path: Path) -> TcpSpec:

@@ -77,6 +77,9 @@ def test_unknown_robot():
     ("\nq_home:", "\nq_hmoe: [0, 0]\nq_home:", r"unknown keys \['q_hmoe'\]"),
     ("max_opening: 0.08", "max_opening: -0.08", "gripper.max_opening must be a positive"),
     ("flange_frame: panda_link8", "flange_frame: panda_link99", "flange_frame 'panda_link99'"),
+    ("finger_links: [panda_leftfinger, panda_rightfinger]", "finger_links: 7",
+     "gripper.finger_links must be a list of names"),
+    ("name: panda\n", "name: panda\nsrdf_rename: [1]\n", "srdf_rename must map"),
 ])
 def test_bad_yaml_names_the_problem(tmp_path, old, new, message):
     src = load_robot("panda").yaml_path.read_text()
@@ -85,3 +88,13 @@ def test_bad_yaml_names_the_problem(tmp_path, old, new, message):
     bad.write_text(src.replace(old, new, 1))
     with pytest.raises(RobotModelError, match=message):
         load_robot(bad)
+
+
+def test_malformed_srdf_is_a_model_error(tmp_path):
+    src = load_robot("panda").yaml_path.read_text()
+    ref = "srdf: example-robot-data://robots/panda_description/srdf/panda.srdf"
+    assert ref in src
+    (tmp_path / "bad.srdf").write_text("<robot><disable")
+    (tmp_path / "panda_bad_srdf.yaml").write_text(src.replace(ref, "srdf: bad.srdf"))
+    with pytest.raises(RobotModelError, match="bad.srdf: not a valid SRDF"):
+        load_robot(tmp_path / "panda_bad_srdf.yaml")
