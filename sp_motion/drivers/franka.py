@@ -301,6 +301,54 @@ class FrankaDriver(ArmDriver):
         if program.events:
             self._gripper.conn.send(("schedule", program.events))
         arm.conn.send(("execute", job))
+        result, fault, interrupted = self._watch(arm, ctrl, opts)
+        n = int(ctrl[C_CYCLE])
+        if fault is not None:
+            # kill first: not one more command may reach the robot (reaped at close())
+            arm.kill(wait=False)
+            if self._gripper is not None:
+                self._gripper.kill(wait=False)
+        grip = self._gripper_results(program, opts, wait=fault is None)
+        status, message, error = "success", "", None
+        final_q = None
+        if fault is not None:
+            status, message, error = "fault", str(fault), fault
+        elif result[0] == "done":
+            info = result[1]
+            n = info["cycles"]
+            final_q = np.array(info["final_state"]["q"])
+            reason = info["reason"]
+            if reason:
+                message = info["message"]
+                status = "refused" if reason == "refused" else "aborted"
+                error = {"refused": ExecutionRefusedError, "tracking": TrackingError,
+                         "gripper": GripperError}.get(reason, DriverError)(message)
+        else:
+            info = result[4] if len(result) > 4 else {}
+            n = info.get("cycles", n)
+            error = translate_franka_error(result[1], result[2])
+            status, message = "fault", str(error)
+        report = ExecutionReport.from_log(log[:n].copy(), robot_ip=self.ip, joint_names=self.robot.joint_names,
+                                          status=status, message=message, q_final_plan=program.q_final,
+                                          commands=program.commands, gripper=grip, robot_dt=program.dt)
+        if final_q is not None and status == "success":
+            report.final_error = final_q - program.q_final
+        if opts.log_path:
+            report.write_csv(opts.log_path)
+        if interrupted:
+            raise KeyboardInterrupt
+        if error is not None:
+            error.report = report
+            raise error
+        return report
+
+    def _watch(self, arm: _Worker, ctrl: np.ndarray, opts: ExecutionOptions):
+        """Wait for the streamer's result while watching its heartbeat and connection.
+
+        Returns (result, fault, interrupted): the streamer's reply tuple or None, the fault
+        (connection closed, watchdog, no start, streamer died) or None, and whether Ctrl-C
+        was pressed (the motion was then asked to decelerate, and watched to its end).
+        """
         t_sent = time.monotonic()
         result, fault, interrupted = None, None, False
         last_tcp_check = 0.0
@@ -342,45 +390,7 @@ class FrankaDriver(ArmDriver):
             except KeyboardInterrupt:
                 interrupted = True
                 ctrl[C_ABORT] = 1.0      # decelerate along the path, keep watching
-        n = int(ctrl[C_CYCLE])
-        if fault is not None:
-            # kill first: not one more command may reach the robot (reaped at close())
-            arm.kill(wait=False)
-            if self._gripper is not None:
-                self._gripper.kill(wait=False)
-        grip = self._gripper_results(program, opts, wait=fault is None)
-        status, message, error = "success", "", None
-        final_q = None
-        if fault is not None:
-            status, message, error = "fault", str(fault), fault
-        elif result[0] == "done":
-            info = result[1]
-            n = info["cycles"]
-            final_q = np.array(info["final_state"]["q"])
-            reason = info["reason"]
-            if reason:
-                message = info["message"]
-                status = "refused" if reason == "refused" else "aborted"
-                error = {"refused": ExecutionRefusedError, "tracking": TrackingError,
-                         "gripper": GripperError}.get(reason, DriverError)(message)
-        else:
-            info = result[4] if len(result) > 4 else {}
-            n = info.get("cycles", n)
-            error = translate_franka_error(result[1], result[2])
-            status, message = "fault", str(error)
-        report = ExecutionReport.from_log(log[:n].copy(), robot_ip=self.ip, joint_names=self.robot.joint_names,
-                                          status=status, message=message, q_final_plan=program.q_final,
-                                          commands=program.commands, gripper=grip, robot_dt=program.dt)
-        if final_q is not None and status == "success":
-            report.final_error = final_q - program.q_final
-        if opts.log_path:
-            report.write_csv(opts.log_path)
-        if interrupted:
-            raise KeyboardInterrupt
-        if error is not None:
-            error.report = report
-            raise error
-        return report
+        return result, fault, interrupted
 
     def _gripper_results(self, program: StreamProgram, opts: ExecutionOptions, wait: bool):
         out = [GripperEventReport(action=e["action"], width=e["width"], plan_time=e["plan_time"],
