@@ -73,6 +73,24 @@ def test_plan_far_from_current_configuration_is_refused_without_motion(driver, t
     np.testing.assert_allclose(after.q, q0, atol=2e-3)
 
 
+def test_streamer_refusal_releases_the_gripper_schedule(driver, tmp_path, monkeypatch):
+    """The streamer's own start check refuses (here with the driver's check bypassed): the
+    gripper's pending events are dropped at once, not left waiting to fire in a later motion."""
+    import sp_motion.drivers.franka as franka
+
+    q0 = driver.state().q
+    far = q0 + np.array([0.0, 0.05, 0.0, 0.0, 0.0, 0.0, 0.0])
+    path = write_json(joint_plan_dict([far, far + 0.1], gripper=[("transfer", "end", "open", 0.07)]),
+                      tmp_path / "far_gripper.json")
+    monkeypatch.setattr(franka, "check_start_state", lambda *a, **k: None)
+    t0 = time.monotonic()
+    with pytest.raises(ExecutionRefusedError, match="away from the plan start before motion") as exc:
+        driver.execute(path, ExecutionOptions(watchdog_timeout=WATCHDOG))
+    assert time.monotonic() - t0 < 3.0            # not the gripper timeout (5 s) + 2 s
+    assert exc.value.report.gripper[0].message.startswith("not run")
+    assert driver.gripper_state().max_width > 0.07   # the gripper process answers again
+
+
 def test_plan_over_velocity_limit_is_rejected_before_motion(driver, tmp_path):
     d = driver
     before = d.state()

@@ -308,7 +308,9 @@ def _run_schedule(gripper, events: list[dict], ctrl: np.ndarray) -> list[dict]:
     for i, ev in enumerate(events):
         res = dict(ev)
         while ctrl[C_CLOCK] < ev["exec_time"] - 1e-9 or ctrl[C_STOPPING] > 0:
-            if ctrl[C_STOPPING] > 0 or (ctrl[C_PHASE] == PHASE_DONE and ctrl[C_CYCLE] > 0):
+            # PHASE_DONE also without a cycle: the streamer refused or failed before its first
+            # command (the parent reset C_PHASE to idle before dispatching this schedule)
+            if ctrl[C_STOPPING] > 0 or ctrl[C_PHASE] == PHASE_DONE:
                 res["message"] = "not run: the motion stopped before its time"
                 results.append(res)
                 break
