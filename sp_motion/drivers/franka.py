@@ -20,6 +20,7 @@ import socket
 import subprocess
 import sys
 import time
+import weakref
 from multiprocessing.connection import Connection
 
 import numpy as np
@@ -192,6 +193,8 @@ class FrankaDriver(ArmDriver):
         if self.use_gripper:
             probe(self.ip, GRIPPER_PORT, self.connect_timeout)
         self._ctrl_path, self._ctrl = shared_array((CTRL_SIZE,))
+        # a driver dropped (or an interpreter exiting) without close() still removes its file
+        weakref.finalize(self, _remove, self._ctrl_path)
         try:
             self._arm = _Worker("arm", self.ip, self.realtime, self._ctrl_path, f"franka arm {self.ip}")
             if self.use_gripper:
