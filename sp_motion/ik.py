@@ -61,7 +61,8 @@ def _pose_error(M: np.ndarray, p: np.ndarray, R: np.ndarray) -> tuple[float, flo
 
 
 def validate_start(robot: Robot, q, tol: float = 1e-6, what: str = "start configuration") -> np.ndarray:
-    """``q`` as an array inside the joint limits (± ``tol``); raises StartStateError otherwise."""
+    """``q`` as an array inside the joint limits; values up to ``tol`` (rad) outside (a measured
+    state on a limit) are clipped onto it, anything further raises StartStateError."""
     try:
         q = robot.check_q(q, what)
     except InputError as exc:
@@ -71,7 +72,8 @@ def validate_start(robot: Robot, q, tol: float = 1e-6, what: str = "start config
         bad = ", ".join(f"{robot.joint_names[i]}={q[i]:.4f} not in [{robot.limits.q_min[i]:.4f}, "
                         f"{robot.limits.q_max[i]:.4f}]" for i in np.flatnonzero(~inside))
         raise StartStateError(f"{what} is outside the joint limits of {robot.name}: {bad}")
-    return q
+    # clipped: later stages (timing, validation) check the limits without this tolerance
+    return np.clip(q, robot.limits.q_min, robot.limits.q_max)
 
 
 class IKSolver:

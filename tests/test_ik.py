@@ -68,6 +68,13 @@ def test_start_state_validation():
         validate_start(r, [0.0, 0.0])
     with pytest.raises(StartStateError, match="finite"):
         validate_start(r, [np.nan] * 7)
+    # a measured state a hair past a limit (within tol) is put onto it; further is refused
+    q = r.q_home.copy()
+    q[0] = r.limits.q_max[0] + 5e-7
+    assert validate_start(r, q)[0] == r.limits.q_max[0]
+    q[0] = r.limits.q_max[0] + 1e-5
+    with pytest.raises(StartStateError, match="panda_joint1"):
+        validate_start(r, q)
 
 
 def test_velocity_limited_steps_are_bounded():

@@ -176,6 +176,11 @@ def test_typed_failures():
         plan_pick(robot, ok, q_start=q_low)
     with pytest.raises(InputError, match="max opening"):
         plan_pick(robot, Grasp([0.5, 0.0, 0.03], [1, 0, 0], width=0.12))
+    # a start a hair past a limit (a measured state on it) plans from the limit itself
+    q_edge = robot.q_home.copy()
+    q_edge[0] = robot.limits.q_max[0] + 5e-7
+    edge = plan_pick(robot, ok, q_start=q_edge)
+    assert edge.trajectory.sample(0.0)[0][0] == robot.limits.q_max[0]
     with pytest.raises(InputError, match="base frame"):
         plan_pick(robot, Grasp([0.0, 0.0, 0.7], [1, 0, 0], frame="camera"))
 
