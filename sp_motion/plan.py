@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -589,11 +590,12 @@ _PLANNERS: dict[tuple, PickPlanner] = {}
 def plan_pick(robot: Robot | str, grasp: Grasp, q_start=None, config: PlanConfig | None = None) -> PickPlan:
     """Plan a validated, timed pick of ``grasp`` with ``robot`` from ``q_start`` (default home).
 
-    Reuses a cached :class:`PickPlanner` per (robot, config). See :class:`PickPlanner.plan`.
+    Reuses a cached :class:`PickPlanner` per (robot, config, thread): a planner's IK solver
+    and collision data are not thread-safe. See :class:`PickPlanner.plan`.
     """
     robot = load_robot(robot)
     config = PlanConfig() if config is None else config
-    key = (id(robot), repr(config.to_dict()))
+    key = (id(robot), repr(config.to_dict()), threading.get_ident())
     planner = _PLANNERS.get(key)
     if planner is None or planner.robot is not robot:
         if len(_PLANNERS) > 16:
