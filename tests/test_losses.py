@@ -55,7 +55,7 @@ def test_deep_supervision_sums_outputs_and_gradients_flow():
     both = loss([z1, z2], g)
     one = loss([z1], g)
     two = HybridLoss().single(z2, g)
-    assert float(both.total.detach()) == pytest.approx(float(one.total) + float(sum(t.detach() for t in two)), rel=1e-5)
+    assert float(both.total.detach()) == pytest.approx(float(one.total.detach()) + float(sum(t.detach() for t in two)), rel=1e-5)
     both.total.backward()
     assert torch.isfinite(z1.grad).all() and z1.grad.abs().sum() > 0 and z2.grad.abs().sum() > 0
 
@@ -64,7 +64,7 @@ def test_empty_mask_with_empty_prediction_is_finite_and_small():
     g = torch.zeros(1, 1, 32, 32)
     z = torch.full((1, 1, 32, 32), -30.0, requires_grad=True)
     parts = HybridLoss()(z, g)
-    assert torch.isfinite(parts.total) and float(parts.total) < 1e-3
+    assert torch.isfinite(parts.total) and float(parts.total.detach()) < 1e-3
     parts.total.backward()
     assert torch.isfinite(z.grad).all()
 

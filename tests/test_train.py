@@ -26,7 +26,6 @@ def _cfg(**kw):
     return TrainConfig(**base)
 
 
-@pytest.mark.slow
 def test_loss_decreases_and_outputs_are_written(scenes, tmp_path):
     train, val = scenes[:4], scenes[4:]
     tr = Trainer(_cfg(epochs=4), train, val, tmp_path, device="cpu", progress=False)
@@ -42,7 +41,6 @@ def test_loss_decreases_and_outputs_are_written(scenes, tmp_path):
     assert saved[-1]["val"]["n_images"] == 2
 
 
-@pytest.mark.slow
 def test_resume_continues_like_an_uninterrupted_run(scenes, tmp_path):
     from perception.models import load_checkpoint
 
