@@ -135,7 +135,7 @@ def main() -> None:
             print(f"    commanded duration {rep.commanded_duration:.3f} s (plan + {rep.smoothing_window * 1e3:.0f} ms "
                   f"filter per piece), jerk = max sent (rad/s³)")
         if a.faults:
-            print("\nfault detection latency (default watchdog 80 ms; simulator interrupted after 300 cycles)")
+            print("\nfault detection latency (default watchdog 50 ms; simulator interrupted after 300 cycles)")
             print(f"{'fault':>8} {'try':>3} {'latency ms':>10}  error")
             for how in ("kill", "freeze"):
                 for k in range(a.faults):

@@ -31,7 +31,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--start-tolerance", type=_positive, metavar="RAD",
                    help="max distance of the robot from the plan's start (rad, default 0.005)")
     p.add_argument("--watchdog-timeout", type=_positive, metavar="S",
-                   help="no robot state for this long aborts the motion (s, default 0.08)")
+                   help="no robot state for this long aborts the motion (s, default 0.05)")
     p.add_argument("--no-gripper", action="store_true", help="do not connect/run the gripper (plans without "
                                                              "gripper events only)")
     p.add_argument("--report", metavar="JSON", help="write the execution report as JSON")

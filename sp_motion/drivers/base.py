@@ -66,7 +66,7 @@ class ExecutionOptions:
 
     max_tracking_error: float = 0.4
     start_tolerance: float = 0.005
-    watchdog_timeout: float = 0.08
+    watchdog_timeout: float = 0.05
     speed_scaling: float = 1.0
     settle_time: float = 0.5
     wait_for_gripper: bool = True

@@ -6,7 +6,7 @@
 ``writeOnce(JointPositions)`` at the controller's 1 kHz, ``motion_finished`` on the last
 command; the other owns ``pylibfranka.Gripper`` and runs open (``move``) / close (``grasp``)
 at their plan times. This process checks and re-times the plan, watches the streamer's
-heartbeat (watchdog, default 80 ms: the robot stops answering -> the streamer is killed and
+heartbeat (watchdog, default 50 ms: the robot stops answering -> the streamer is killed and
 CommunicationTimeoutError raised, long before libfranka's own 1 s UDP timeout) and builds
 the ExecutionReport.
 
@@ -373,6 +373,10 @@ class FrankaDriver(ArmDriver):
                     if silent > 0.003 and now - last_tcp_check > 0.002:
                         last_tcp_check = now
                         if _tcp_established(self.ip, ROBOT_PORT) is False:
+                            if not arm.alive:   # our streamer died: its socket closed with it
+                                fault = RobotConnectionError(
+                                    f"the streaming process ended (exit code {arm.proc.poll()})")
+                                break
                             fault = RobotConnectionError(
                                 f"robot at {self.ip} closed the connection during the motion (after cycle "
                                 f"{int(ctrl[C_CYCLE])}); streaming stopped, nothing more sent")
