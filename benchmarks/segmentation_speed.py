@@ -12,8 +12,9 @@ matmuls, elementwise ops not counted). CPU timing: batch 1, eval, no_grad,
 ``torch.set_num_threads(--threads)``, ``--repeats`` timed forwards after warm-up, reported as
 the best (max fps, least disturbed by other processes) and the median frame rate, plus the
 median process CPU time per frame (all threads; what a frame costs, whatever the sharing) and the
-best frame rate with 1 thread; Conv+BN pairs are folded first (``fuse_for_inference``, the
-deployment path; ``--no-fuse`` to time the training graph). CPU timings
+best frame rate with 1 thread; Conv+BN pairs are folded and conv weights stored channels-last
+first (``fuse_for_inference(..., channels_last=True)``, the deployment path of
+``perception.segment.predict_saliency``; ``--no-fuse`` to time the training graph). CPU timings
 of configs above ``--cpu-max-gmacs`` are skipped (they take minutes on 2 cores). CUDA (when
 available): fp32 (TF32 allowed) and bf16 autocast, channels_last, cudnn.benchmark, synchronised
 timing (this path has only been exercised on CPU tensors so far: no GPU was available when it
@@ -154,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
 
     print(f"# segmentation_speed — {machine_line()}")
     print(f"# batch 1, eval, no_grad; CPU threads = {args.threads}; {args.repeats} timed runs; "
-          f"BN folded: {not args.no_fuse}; fps = best / median")
+          f"BN folded + channels-last: {not args.no_fuse}; fps = best / median")
     cols = ["model", "width", "params M", "size"] + ["GMACs"]
     if use_cpu:
         cols += [f"CPU fps best ({args.threads} thr)", "CPU fps median", "CPU ms/frame",
@@ -173,14 +174,15 @@ def main(argv: list[str] | None = None) -> int:
             x = torch.randn(1, 3, size, size)
             if use_cpu:
                 if row["macs"] / 1e9 <= args.cpu_max_gmacs:
-                    timed = model if args.no_fuse else fuse_for_inference(model)
+                    timed = model if args.no_fuse else fuse_for_inference(model, channels_last=True)
+                    xt = x.contiguous(memory_format=torch.channels_last) if getattr(timed, "channels_last", False) else x
                     cpu_s: list[float] = []
                     row["cpu_fps_best"], row["cpu_fps_median"] = fps_pair(
-                        time_forward(timed, x, args.repeats, args.warmup, cpu_times=cpu_s))
+                        time_forward(timed, xt, args.repeats, args.warmup, cpu_times=cpu_s))
                     row["cpu_ms_per_frame"] = 1e3 * statistics.median(cpu_s)
                     torch.set_num_threads(1)
                     row["cpu1_fps_best"] = fps_pair(
-                        time_forward(timed, x, max(3, args.repeats // 2), 1))[0]
+                        time_forward(timed, xt, max(3, args.repeats // 2), 1))[0]
                     torch.set_num_threads(args.threads)
                     del timed
                 else:

@@ -4,7 +4,9 @@
 >>> prob = predict_saliency(rgb)   # float32 HxW in [0, 1], same size as rgb
 
 ``model=None`` uses the lite SPECNet shipped in ``perception/weights/`` (loaded once, cached);
-a path loads that checkpoint (cached per path); an ``nn.Module`` is used as is.
+a path loads that checkpoint (cached per path); both run as a deployment copy (BatchNorm folded,
+channels-last weights: :func:`perception.models.fuse_for_inference`). An ``nn.Module`` is used
+as is.
 """
 
 from __future__ import annotations
@@ -23,12 +25,16 @@ SHIPPED_CHECKPOINT = WEIGHTS_DIR / "specnet_lite.pt"
 SHIPPED_MODEL = "specnet_lite"
 DEFAULT_INPUT_SIZE = 256  # seed 000 §4.2 tests at 256²
 
-_cache: dict[tuple[str, float], nn.Module] = {}
+_cache: dict[tuple[str, float, bool], nn.Module] = {}
 _lock = threading.Lock()
 
 
-def load_model(path: str | Path | None = None, expected: str | None = None, device: str | torch.device | None = None) -> nn.Module:
+def load_model(path: str | Path | None = None, expected: str | None = None, device: str | torch.device | None = None,
+               deploy: bool = False) -> nn.Module:
     """Load a saliency checkpoint (default: the shipped one) in eval mode, cached per file.
+
+    ``deploy=True`` returns the inference copy (BN folded, channels-last; not trainable or
+    savable as a checkpoint), cached separately.
 
     Raises :class:`sp_motion.errors.CheckpointError` naming the file and the expected model if
     the file is missing, corrupted or holds another model.
@@ -39,13 +45,17 @@ def load_model(path: str | Path | None = None, expected: str | None = None, devi
         path, expected = SHIPPED_CHECKPOINT, expected or SHIPPED_MODEL
     path = Path(path)
     try:
-        key = (str(path.resolve()), path.stat().st_mtime)
+        key = (str(path.resolve()), path.stat().st_mtime, deploy)
     except OSError:
-        key = (str(path), -1.0)  # load_checkpoint raises the clear error below
+        key = (str(path), -1.0, deploy)  # load_checkpoint raises the clear error below
     with _lock:
         model = _cache.get(key)
         if model is None:
             model, meta = load_checkpoint(path, expected_model=expected, map_location="cpu")
+            if deploy:
+                from perception.models import fuse_for_inference
+
+                model = fuse_for_inference(model, channels_last=True)
             model.checkpoint_meta = meta  # input size and training record travel with the model
             model.eval()
             _cache[key] = model
@@ -64,7 +74,7 @@ def predict_saliency(rgb: np.ndarray, model: nn.Module | str | Path | None = Non
                      device: str | torch.device | None = None, size: int | None = None) -> np.ndarray:
     """Saliency probability (float32 HxW in [0, 1]) of an HxWx3 uint8 RGB image, at its resolution."""
     if not isinstance(model, nn.Module):
-        model = load_model(model, device=device)
+        model = load_model(model, device=device, deploy=True)
     if device is None:
         device = next(model.parameters()).device
     return saliency(model, rgb, size or input_size_of(model), device)

@@ -363,6 +363,12 @@ def test_fuse_for_inference_keeps_outputs_and_cannot_be_saved(tmp_path):
         for a, b in zip(model(x), fused(x)):
             assert torch.allclose(a, b, atol=1e-4)
     assert any(isinstance(m, torch.nn.BatchNorm2d) for m in model.stem)  # original untouched
+    nhwc = models.fuse_for_inference(model, channels_last=True)
+    assert nhwc.channels_last and not fused.channels_last
+    assert nhwc.stem[0].weight.is_contiguous(memory_format=torch.channels_last)
+    with torch.no_grad():
+        for a, b in zip(model(x), nhwc(x.contiguous(memory_format=torch.channels_last))):
+            assert torch.allclose(a, b, atol=1e-4)
     with pytest.raises(CheckpointError, match="fuse_for_inference"):
         save_checkpoint(fused, tmp_path / "f.pt")
 

@@ -38,6 +38,12 @@ def test_shipped_model_segments_the_demo_scene():
     assert scores["maxF"] > 0.85 and scores["MAE"] < 0.06, scores
     # cached: the second call reuses the loaded model
     assert load_model() is load_model()
+    # the default path runs the deployment copy (BN folded, NHWC): same map as the checkpoint
+    deployed = load_model(deploy=True)
+    assert deployed is load_model(deploy=True) and deployed is not load_model()
+    assert deployed.fused and deployed.channels_last
+    ref = predict_saliency(rgb, model=load_model())
+    assert np.abs(ref - prob).max() < 1e-4
 
 
 def test_bad_images_are_rejected():

@@ -66,6 +66,25 @@ def test_resume_without_a_run_is_a_clear_error(scenes, tmp_path):
         tr.fit(resume=True)
 
 
+def test_init_starts_from_a_checkpoint_and_rejects_another_model(scenes, tmp_path):
+    from perception.models import load_checkpoint
+    from sp_motion.errors import CheckpointError
+
+    train = scenes[:3]
+    Trainer(_cfg(epochs=1), train, [], tmp_path / "a", device="cpu", progress=False).fit()
+    start, _ = load_checkpoint(tmp_path / "a" / "last.pt")
+    tr = Trainer(_cfg(epochs=1, init=str(tmp_path / "a" / "last.pt")), train, [], tmp_path / "b",
+                 device="cpu", progress=False)
+    for (k, va), vb in zip(start.state_dict().items(), tr.model.state_dict().values()):
+        if not k.endswith("temperature"):  # set by the run's own annealing schedule
+            assert torch.equal(va, vb), k  # weights loaded before any step
+    random_start = Trainer(_cfg(epochs=1), train, [], tmp_path / "c", device="cpu", progress=False)
+    assert not torch.equal(random_start.model.stem[0].weight, tr.model.stem[0].weight)
+    with pytest.raises(CheckpointError, match="--init checkpoint"):
+        Trainer(_cfg(width=0.1, init=str(tmp_path / "a" / "last.pt")), train, [], tmp_path / "d",
+                device="cpu", progress=False)
+
+
 def test_schedules():
     tr_cfg = _cfg(epochs=11, lr_schedule="cosine", temp_epochs=10)
     from perception.segmentation.train import Trainer as T

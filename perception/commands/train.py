@@ -16,6 +16,8 @@ def add_arguments(p) -> None:
     p.add_argument("--epochs", type=int, default=30)
     p.add_argument("--out", required=True, help="run folder (checkpoints, history.json, curves.png)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    p.add_argument("--init", default=None, metavar="CKPT",
+                   help="start from this checkpoint's weights (fine-tuning; same model, new optimizer and schedule)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--size", type=int, default=224, help="training crop size (default 224)")
     p.add_argument("--resize", type=int, default=None, help="resize before cropping (default size*8/7: 256 for 224)")
@@ -46,7 +48,7 @@ def run(args) -> int:
                       lr=args.lr, lr_schedule=args.lr_schedule, optimizer=args.optimizer,
                       weight_decay=args.weight_decay, size=args.size, resize=resize, eval_size=args.eval_size,
                       seed=args.seed, temp_epochs=args.temp_epochs, threads=args.threads,
-                      time_limit_s=args.time_limit * 60 if args.time_limit else None)
+                      time_limit_s=args.time_limit * 60 if args.time_limit else None, init=args.init)
     trainer = Trainer(cfg, train, val, args.out, device=args.device, progress=not args.no_progress)
     print(f"training {args.model} on {len(train)} images ({len(val)} validation), device {trainer.device}", flush=True)
     history = trainer.fit(resume=args.resume)

@@ -37,6 +37,8 @@ def saliency(model: nn.Module, rgb: np.ndarray, size: int = 256, device: str | t
         device = next(model.parameters()).device
     small = cv2.resize(rgb, (size, size), interpolation=cv2.INTER_AREA if min(h, w) > size else cv2.INTER_LINEAR)
     x = normalize(small)[None].to(device)
+    if getattr(model, "channels_last", False):  # fuse_for_inference(..., channels_last=True)
+        x = x.contiguous(memory_format=torch.channels_last)
     was_training = model.training
     model.eval()
     try:

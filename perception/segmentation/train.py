@@ -58,6 +58,7 @@ class TrainConfig:
     threads: int = 2
     amp: bool = True  # used on CUDA only
     time_limit_s: float | None = None  # stop when the next epoch would end past this (wall s)
+    init: str | None = None  # checkpoint whose weights start the run (fine-tuning); None = random
 
     @property
     def infer_size(self) -> int:
@@ -109,6 +110,8 @@ class Trainer:
             torch.set_num_threads(int(config.threads))
         seed_everything(config.seed)
         self.model = models.create(config.model, width=config.width, **config.model_kwargs).to(self.device)
+        if config.init:
+            self._load_init(config.init)
         self.has_dynamic = models.set_temperature(self.model, config.temp_start) > 0
         self.train_set = D.SaliencyDataset(train_samples, config.size, config.resize, train=True, seed=config.seed)
         self.val_samples = list(val_samples)
@@ -125,6 +128,16 @@ class Trainer:
         self.epoch = 0  # epochs completed
         self.history: list[dict] = []
         self.best: tuple[float, float] | None = None  # (maxF, -MAE) of best.pt
+
+    def _load_init(self, path: str) -> None:
+        """Start from the weights of checkpoint ``path`` (same architecture; fresh optimizer)."""
+        from perception.models import load_checkpoint
+
+        loaded, _ = load_checkpoint(path, map_location=self.device)
+        if loaded.config() != self.model.config():
+            raise CheckpointError(f"{path}: --init checkpoint is {loaded.config()}, "
+                                  f"the run trains {self.model.config()}")
+        self.model.load_state_dict(loaded.state_dict())
 
     # --- schedules -------------------------------------------------------------------------
     def lr_at(self, epoch: int) -> float:
