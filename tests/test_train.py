@@ -80,7 +80,7 @@ def test_init_starts_from_a_checkpoint_and_rejects_another_model(scenes, tmp_pat
             assert torch.equal(va, vb), k  # weights loaded before any step
     random_start = Trainer(_cfg(epochs=1), train, [], tmp_path / "c", device="cpu", progress=False)
     assert not torch.equal(random_start.model.stem[0].weight, tr.model.stem[0].weight)
-    with pytest.raises(CheckpointError, match="--init checkpoint"):
+    with pytest.raises(CheckpointError, match="width 0.05 != 0.1"):
         Trainer(_cfg(width=0.1, init=str(tmp_path / "a" / "last.pt")), train, [], tmp_path / "d",
                 device="cpu", progress=False)
 

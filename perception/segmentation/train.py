@@ -133,10 +133,13 @@ class Trainer:
         """Start from the weights of checkpoint ``path`` (same architecture; fresh optimizer)."""
         from perception.models import load_checkpoint
 
-        loaded, _ = load_checkpoint(path, map_location=self.device)
-        if loaded.config() != self.model.config():
-            raise CheckpointError(f"{path}: --init checkpoint is {loaded.config()}, "
-                                  f"the run trains {self.model.config()}")
+        loaded, _ = load_checkpoint(path, expected_model=self.cfg.model, map_location=self.device)
+        have, want = loaded.config(), self.model.config()
+        if have != want:
+            flat = lambda c: {"width": c["width"], **c["kwargs"]}  # noqa: E731
+            diff = ", ".join(f"{k} {flat(have).get(k)} != {v}" for k, v in flat(want).items()
+                             if flat(have).get(k) != v)
+            raise CheckpointError(f"{path}: --init checkpoint does not fit the run's {want['model']}: {diff}")
         self.model.load_state_dict(loaded.state_dict())
 
     # --- schedules -------------------------------------------------------------------------
