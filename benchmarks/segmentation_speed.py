@@ -27,10 +27,11 @@ import argparse
 import json
 import os
 
-# Passive OpenMP waiting: on a CPU shared with other processes, spinning worker threads burn
-# the cores other threads need (measured here: 2-thread frames several times slower). Must be
-# set before torch loads libgomp; an explicit environment value wins.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+# OpenMP's wait policy is left as the deployment has it (libgomp default: spin, then sleep).
+# It decides the lite models' speed: their ~300 small ops per frame each wake the thread pool.
+# Measured on the idle 2-core machine, specnet_lite at 224², 2 threads: default 64 fps median,
+# OMP_WAIT_POLICY=PASSIVE 25 fps (1 thread: 52 / 48). On a machine shared with other jobs,
+# PASSIVE keeps spinning threads from taking the cores the others need; the header prints it.
 import statistics
 import sys
 import time
