@@ -22,6 +22,7 @@ import pytest
 import sp_motion
 from sp_motion.drivers import ExecutionOptions, FrankaDriver, execute_plan
 from sp_motion.drivers.franka_worker import C_CYCLE
+from sp_motion.drivers.report import LOG_T_ROBOT
 from sp_motion.errors import DriverError, ExecutionRefusedError, GripperError, RobotConnectionError, TrackingError
 from franky_sim_server import FrankySim, free_loopback_address, joint_plan_dict, write_json
 
@@ -115,9 +116,15 @@ def test_tracking_error_abort_decelerates_along_the_path_then_stops(driver, tmp_
     rep = exc.value.report
     assert rep.status == "aborted"
     cmd = rep.log[:, 3:10]
-    v = np.diff(cmd[:, 0]) / 1e-3
+    # rows are robot cycles, not always 1 ms apart: after a stalled cycle the command index skips
+    # ahead by the elapsed periods (libfranka's convention), so differentiate in robot time
+    t = rep.log[:, LOG_T_ROBOT]
+    keep = np.concatenate(([True], np.diff(t) > 0))
+    t, q1 = t[keep], cmd[keep, 0]
+    v = np.diff(q1) / np.diff(t)
+    a = np.diff(v) / np.diff(0.5 * (t[1:] + t[:-1]))
     assert abs(v[-1]) < 1e-6                       # came to rest ...
-    assert np.max(np.abs(np.diff(v))) / 1e-3 <= driver_acc_limit() * 1.05   # ... without a jump
+    assert np.max(np.abs(a)) <= driver_acc_limit() * 1.05   # ... without a jump
     assert 0.01 < cmd[-1, 0] - q0[0] < 0.59        # stopped short of the target, on the path
     assert np.all(rep.max_sent_jerk <= sp_motion.load_robot("fr3").limits.qddd_max * 1.05)
     np.testing.assert_allclose(cmd[-1, 1:], q0[1:], atol=3e-3)   # + the blended-out start offset q_d - q
