@@ -97,8 +97,8 @@ def fuse_for_inference(model: nn.Module, channels_last: bool = False) -> nn.Modu
 
     ``channels_last=True`` also stores the 4-D conv weights in NHWC order and sets
     ``copy.channels_last`` so :func:`perception.segmentation.inference.saliency` feeds NHWC
-    input: oneDNN's fast path on CPU (lite SPECNet at 224², 2 threads: ~20 % more frames/s, same
-    outputs to 1e-5). The rank-5 kernel banks of DynamicConv2d stay as they are.
+    input: oneDNN's fast path on CPU (lite SPECNet at 224², 2 idle cores: 43 -> 56-59 fps median;
+    same outputs to 1e-5). The rank-5 kernel banks of DynamicConv2d stay as they are.
 
     Same outputs (up to float rounding) at lower CPU cost; for inference only: the copy's
     state_dict differs, so it cannot be saved as a checkpoint (``model.fused`` is True).
