@@ -6,7 +6,7 @@
 #   3. checkpoints, history and logs copied to $OUT (at most 8 files come back).
 # Prepare here:   .venv/bin/python tools/pack_training_set.py --src TRAIN... --out .gpu/train
 #                 .venv/bin/python tools/pack_training_set.py --src VAL --out .gpu/val
-#                 echo /.gpu/ >> .git/info/exclude
+#                 (.gpu/ is git-ignored; `carry` sends it)
 # Run there:      run(command="bash tools/gpu_session.sh", carry=[".gpu"], timeout_s=590)
 # Then evaluate last.pt here on the held-out scenes (sp-motion segment + sod-eval).
 # Knobs (environment): TRAIN_MINUTES (6), BATCH (16), LR (1e-3), SIZE (224), RESIZE (256),

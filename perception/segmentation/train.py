@@ -136,9 +136,9 @@ class Trainer:
         loaded, _ = load_checkpoint(path, expected_model=self.cfg.model, map_location=self.device)
         have, want = loaded.config(), self.model.config()
         if have != want:
-            flat = lambda c: {"width": c["width"], **c["kwargs"]}  # noqa: E731
-            diff = ", ".join(f"{k} {flat(have).get(k)} != {v}" for k, v in flat(want).items()
-                             if flat(have).get(k) != v)
+            have_opts = {"width": have["width"], **have["kwargs"]}
+            want_opts = {"width": want["width"], **want["kwargs"]}
+            diff = ", ".join(f"{k} {have_opts.get(k)} != {v}" for k, v in want_opts.items() if have_opts.get(k) != v)
             raise CheckpointError(f"{path}: --init checkpoint does not fit the run's {want['model']}: {diff}")
         self.model.load_state_dict(loaded.state_dict())
 
