@@ -77,9 +77,8 @@ def test_autocast_bfloat16_logits_are_accepted():
     assert parts.total.dtype == torch.float32 and torch.isfinite(parts.total)
 
 
-def test_separable_ssim_equals_full_11x11_window():
-    torch.manual_seed(1)
-    p, g = torch.rand(2, 1, 30, 32), _target()[:, :, :30, :]
+def _ssim_full_window(p, g):
+    """Reference SSIM: one 2-D 11×11 convolution per statistic, as in BASNet's pytorch_ssim."""
     w = gaussian_window()
     pad = 5
     mu_p, mu_g = torch.nn.functional.conv2d(p, w, padding=pad), torch.nn.functional.conv2d(g, w, padding=pad)
@@ -87,5 +86,21 @@ def test_separable_ssim_equals_full_11x11_window():
     s_gg = torch.nn.functional.conv2d(g * g, w, padding=pad) - mu_g**2
     s_pg = torch.nn.functional.conv2d(p * g, w, padding=pad) - mu_p * mu_g
     c1, c2 = 0.01**2, 0.03**2
-    ref = (((2 * mu_p * mu_g + c1) * (2 * s_pg + c2)) / ((mu_p**2 + mu_g**2 + c1) * (s_pp + s_gg + c2))).mean()
-    assert float(ssim(p, g, w)) == pytest.approx(float(ref), abs=1e-6)
+    return (((2 * mu_p * mu_g + c1) * (2 * s_pg + c2)) / ((mu_p**2 + mu_g**2 + c1) * (s_pp + s_gg + c2))).mean()
+
+
+def test_separable_ssim_equals_full_11x11_window():
+    torch.manual_seed(1)
+    p, g = torch.rand(2, 1, 30, 32), _target()[:, :, :30, :]  # H != W: the transposed pass
+    assert float(ssim(p, g, gaussian_window())) == pytest.approx(float(_ssim_full_window(p, g)), abs=1e-6)
+
+
+def test_separable_ssim_gradient_equals_full_window_gradient():
+    torch.manual_seed(2)
+    g = _target()[:, :, :30, :]
+    p1 = torch.rand(2, 1, 30, 32, requires_grad=True)
+    p2 = p1.detach().clone().requires_grad_()
+    ssim(p1, g, gaussian_window()).backward()
+    _ssim_full_window(p2, g).backward()
+    assert p1.grad.abs().max() > 1e-6
+    torch.testing.assert_close(p1.grad, p2.grad, rtol=1e-4, atol=1e-8)

@@ -109,3 +109,25 @@ def test_precise_bn_matches_the_batch_statistics(scenes):
         pre = net.stem[0](x)
     assert torch.allclose(net.stem[1].running_mean, pre.mean(dim=(0, 2, 3)), atol=1e-5)
     assert not net.training and net.stem[1].momentum == 0.1
+
+
+def test_cli_model_options_reach_the_checkpoint(scenes, tmp_path, capsys):
+    from perception.models import load_checkpoint
+    from sp_motion.cli import main
+
+    data = scenes[0].image.parents[1]  # the scenes folder (rgb/, mask/)
+    common = ["train", "--model", "specnet", "--width", "0.05", "--data", str(data), "--epochs", "1",
+              "--size", "48", "--resize", "56", "--batch-size", "3", "--threads", "1", "--no-progress"]
+    rc = main(common + ["--model-opt", "max_channels=16", "--model-opt", "refine_dynamic=false",
+                        "--out", str(tmp_path / "run")])
+    assert rc == 0
+    model, _ = load_checkpoint(tmp_path / "run" / "last.pt")
+    assert model.config()["kwargs"]["max_channels"] == 16 and model.config()["kwargs"]["refine_dynamic"] is False
+    assert max(m.out_channels for m in model.modules() if isinstance(m, torch.nn.Conv2d)) <= 16
+    capsys.readouterr()
+    assert main(common + ["--model-opt", "max_channels", "--out", str(tmp_path / "bad")]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err == "error: --model-opt 'max_channels': expected KEY=VALUE"
+    assert main(common + ["--model-opt", "no_such_option=3", "--out", str(tmp_path / "bad2")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no_such_option" in err[0]

@@ -9,6 +9,8 @@ from pathlib import Path
 def add_arguments(p) -> None:
     p.add_argument("--model", default="specnet_lite", help="registry name (specnet, specnet_lite, basnet, unet_eca)")
     p.add_argument("--width", type=float, default=None, help="channel width multiplier (model default if omitted)")
+    p.add_argument("--model-opt", action="append", default=[], metavar="KEY=VALUE",
+                   help="model constructor option, repeatable (e.g. max_channels=64, stem_stride=2)")
     p.add_argument("--data", required=True, help="training folder: scenes (rgb/+mask/), images/+masks/, or Labelme JSONs")
     p.add_argument("--val", default=None, help="validation folder (default: --val-fraction of --data)")
     p.add_argument("--val-fraction", type=float, default=0.1)
@@ -34,6 +36,32 @@ def add_arguments(p) -> None:
     p.add_argument("--no-progress", action="store_true")
 
 
+def parse_model_options(items: list[str]) -> dict:
+    """``["max_channels=64", "refine_dynamic=false"]`` -> ``{"max_channels": 64, "refine_dynamic": False}``."""
+    from sp_motion.errors import InputError
+
+    out: dict = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key.isidentifier():
+            raise InputError(f"--model-opt {item!r}: expected KEY=VALUE")
+        low = raw.lower()
+        if low in ("true", "false"):
+            value = low == "true"
+        elif low in ("none", "null"):
+            value = None
+        else:
+            try:
+                value = int(raw)
+            except ValueError:
+                try:
+                    value = float(raw)
+                except ValueError:
+                    value = raw
+        out[key] = value
+    return out
+
+
 def run(args) -> int:
     from perception.segmentation import data as D
     from perception.segmentation.train import TrainConfig, Trainer
@@ -44,7 +72,7 @@ def run(args) -> int:
     else:
         train, val = D.split(samples, args.val_fraction, seed=args.seed)
     resize = args.resize or int(round(args.size * 8 / 7))
-    cfg = TrainConfig(model=args.model, width=args.width, epochs=args.epochs, batch_size=args.batch_size,
+    cfg = TrainConfig(model=args.model, width=args.width, model_kwargs=parse_model_options(args.model_opt), epochs=args.epochs, batch_size=args.batch_size,
                       lr=args.lr, lr_schedule=args.lr_schedule, optimizer=args.optimizer,
                       weight_decay=args.weight_decay, size=args.size, resize=resize, eval_size=args.eval_size,
                       seed=args.seed, temp_epochs=args.temp_epochs, threads=args.threads,

@@ -36,11 +36,20 @@ def _gaussian_1d(size: int, sigma: float) -> torch.Tensor:
 
 
 def _blur(x: torch.Tensor, g1: torch.Tensor) -> torch.Tensor:
-    """Zero-padded 2-D Gaussian filter as two 1-D passes (same result as the 11×11 window,
-    5.5× fewer multiply-adds; on CPU the SSIM term otherwise costs about as much as a lite model)."""
-    k = g1.numel()
-    x = F.conv2d(x, g1.view(1, 1, k, 1), padding=(k // 2, 0))
-    return F.conv2d(x, g1.view(1, 1, 1, k), padding=(0, k // 2))
+    """Zero-padded 2-D Gaussian filter of N single-channel maps (N×1×H×W) as two 1-D passes.
+
+    Same result as the 11×11 window with 5.5× fewer multiply-adds. Why the layout: on CPU,
+    oneDNN's backward of a 1-channel convolution over a large batch, and of a 1×k (horizontal)
+    depthwise kernel, is 10–15× slower than of a k×1 depthwise one. So the maps go in as the
+    channels of one depthwise k×1 convolution, applied once, then again on the transpose
+    (20×160² maps, forward + backward: 96 ms → 9 ms; the SSIM term was 60 % of a lite model's
+    training step).
+    """
+    k, n = g1.numel(), x.shape[0]
+    w = g1.view(1, 1, k, 1).expand(n, 1, k, 1)
+    y = F.conv2d(x.reshape(1, n, *x.shape[-2:]), w, padding=(k // 2, 0), groups=n)
+    y = F.conv2d(y.transpose(2, 3), w, padding=(k // 2, 0), groups=n).transpose(2, 3)
+    return y.reshape(x.shape)
 
 
 def ssim(p: torch.Tensor, g: torch.Tensor, window: torch.Tensor, c1: float = 0.01**2, c2: float = 0.03**2) -> torch.Tensor:
