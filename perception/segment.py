@@ -71,10 +71,14 @@ def input_size_of(model: nn.Module) -> int:
 
 
 def predict_saliency(rgb: np.ndarray, model: nn.Module | str | Path | None = None,
-                     device: str | torch.device | None = None, size: int | None = None) -> np.ndarray:
-    """Saliency probability (float32 HxW in [0, 1]) of an HxWx3 uint8 RGB image, at its resolution."""
+                     device: str | torch.device | None = None, size: int | None = None,
+                     flip: bool = False) -> np.ndarray:
+    """Saliency probability (float32 HxW in [0, 1]) of an HxWx3 uint8 RGB image, at its resolution.
+
+    ``flip=True`` averages the prediction with that of the mirrored image (about 1.6× the time).
+    """
     if not isinstance(model, nn.Module):
         model = load_model(model, device=device, deploy=True)
     if device is None:
         device = next(model.parameters()).device
-    return saliency(model, rgb, size or input_size_of(model), device)
+    return saliency(model, rgb, size or input_size_of(model), device, flip=flip)

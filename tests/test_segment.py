@@ -46,6 +46,16 @@ def test_shipped_model_segments_the_demo_scene():
     assert np.abs(ref - prob).max() < 1e-4
 
 
+def test_flip_averages_the_mirrored_prediction():
+    _, rgb, _ = _demo_pair()
+    rgb = rgb[:, 40:]  # not left-right symmetric, odd-sized resize
+    plain = predict_saliency(rgb)
+    mirrored = predict_saliency(np.ascontiguousarray(rgb[:, ::-1]))[:, ::-1]
+    both = predict_saliency(rgb, flip=True)
+    assert np.abs(plain - mirrored).max() > 1e-3  # the two views differ, so the test can fail
+    np.testing.assert_allclose(both, 0.5 * (plain + mirrored), atol=2e-5)
+
+
 def test_bad_images_are_rejected():
     with pytest.raises(ImageError, match="HxWx3"):
         predict_saliency(np.zeros((10, 10), np.uint8))

@@ -13,6 +13,7 @@ def add_arguments(p) -> None:
     p.add_argument("--out", required=True, help="output saliency PNG (0..255), or a folder when --rgb is one")
     p.add_argument("--size", type=int, default=None, help="network input size (default: from the checkpoint)")
     p.add_argument("--threshold", type=float, default=None, help="write a binary mask at this probability instead")
+    p.add_argument("--flip", action="store_true", help="average with the mirrored image's prediction (test-time augmentation)")
     p.add_argument("--device", default=None)
 
 
@@ -26,7 +27,7 @@ def run(args) -> int:
     from perception.segmentation.data import IMAGE_EXTS
 
     src = Path(args.rgb)
-    model = load_model(args.model, device=args.device) if args.model else load_model(device=args.device)
+    model = load_model(args.model, device=args.device, deploy=True)
     if src.is_dir():
         jobs = [(p, Path(args.out) / f"{p.stem}.png") for p in sorted(src.iterdir()) if p.suffix.lower() in IMAGE_EXTS]
         if not jobs:
@@ -34,7 +35,7 @@ def run(args) -> int:
     else:
         jobs = [(src, Path(args.out))]
     for rgb_path, out_path in jobs:
-        prob = predict_saliency(read_rgb(rgb_path), model=model, device=args.device, size=args.size)
+        prob = predict_saliency(read_rgb(rgb_path), model=model, device=args.device, size=args.size, flip=args.flip)
         out = to_uint8(prob if args.threshold is None else (prob >= args.threshold).astype("float32"))
         out_path.parent.mkdir(parents=True, exist_ok=True)
         if not cv2.imwrite(str(out_path), out):

@@ -25,11 +25,14 @@ def check_rgb(rgb: np.ndarray) -> np.ndarray:
 
 
 @torch.no_grad()
-def saliency(model: nn.Module, rgb: np.ndarray, size: int = 256, device: str | torch.device | None = None) -> np.ndarray:
+def saliency(model: nn.Module, rgb: np.ndarray, size: int = 256, device: str | torch.device | None = None,
+             flip: bool = False) -> np.ndarray:
     """Saliency probability map (float32 HxW in [0, 1]) of one RGB image at its own resolution.
 
     The image is resized to ``size``² (seed 000 §4.2 tests at 256²), the final output (index
-    0) is passed through a sigmoid and resized back bilinearly to H×W.
+    0) is passed through a sigmoid and resized back bilinearly to H×W. ``flip=True`` also runs
+    the left-right mirrored image (one batch of 2) and averages the two probability maps
+    (test-time augmentation; the training flips make both views equally valid).
     """
     rgb = check_rgb(rgb)
     h, w = rgb.shape[:2]
@@ -37,6 +40,8 @@ def saliency(model: nn.Module, rgb: np.ndarray, size: int = 256, device: str | t
         device = next(model.parameters()).device
     small = cv2.resize(rgb, (size, size), interpolation=cv2.INTER_AREA if min(h, w) > size else cv2.INTER_LINEAR)
     x = normalize(small)[None].to(device)
+    if flip:
+        x = torch.cat((x, x.flip(-1)))
     if getattr(model, "channels_last", False):  # fuse_for_inference(..., channels_last=True)
         x = x.contiguous(memory_format=torch.channels_last)
     was_training = model.training
@@ -46,7 +51,8 @@ def saliency(model: nn.Module, rgb: np.ndarray, size: int = 256, device: str | t
     finally:
         model.train(was_training)
     logits = out[0] if isinstance(out, (list, tuple)) else out
-    prob = torch.sigmoid(logits.float())[0, 0].cpu().numpy()
+    prob = torch.sigmoid(logits.float())
+    prob = (0.5 * (prob[0, 0] + prob[1, 0].flip(-1)) if flip else prob[0, 0]).cpu().numpy()
     prob = cv2.resize(prob, (w, h), interpolation=cv2.INTER_LINEAR)
     return np.clip(prob, 0.0, 1.0).astype(np.float32)
 
