@@ -136,7 +136,7 @@ def test_width_multiplier_scales_parameters():
             assert counts[0] < counts[1] < counts[2], (name, counts)
             assert counts[2] / counts[0] > 8  # channels^2 scaling
     lite = models.create("specnet_lite")
-    assert lite.width == 0.125 and lite.name == "specnet_lite"
+    assert lite.width == 0.25 and lite.name == "specnet_lite" and lite.config()["kwargs"]["max_channels"] == 64
     assert count_parameters(lite) * 4 < 10e6  # ships in <= 10 MB at fp32
 
 

@@ -7,10 +7,14 @@ Differences to BASNet, all switches of :class:`~perception.models.basnet.BASNet`
 * refine module: Haar wavelet downsampling (HWD) instead of its 4 max poolings, dynamic convs in
   its transition convs (input conv and bridge conv).
 
-``specnet_lite`` is the CPU variant the project trains and ships: width 0.125, stem_stride 2
-(the network runs at half resolution; outputs are still resized to the input size):
-1.72 M parameters (6.9 MB fp32), 0.40 GMACs at 224², 2.07 GMACs at 512². Full width:
-109 M parameters (BASNet 87 M; the K=4 dynamic bridge holds 4 kernel banks), 98 GMACs at 224².
+``specnet_lite`` is the CPU variant the project trains and ships: width 0.25 with every channel
+count capped at 64, stem_stride 2 (the network runs at half resolution; outputs are still
+resized to the input size). The cap keeps the deep 1/8–1/32 stages (most of the parameters) at
+the width-0.125 size while the shallow, full-detail stages get twice the channels:
+2.31 M parameters (9.2 MB fp32), 1.30 GMACs at 224², 6.76 at 512². The earlier lite shape (width 0.125, no
+cap: 1.72 M, 0.40 GMACs) is ``create("specnet_lite", width=0.125, max_channels=None)``. Full
+width: 109 M parameters (BASNet 87 M; the K=4 dynamic bridge holds 4 kernel banks), 98 GMACs at
+224².
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ from .basnet import BASNet
 
 SPECNET_OPTIONS: dict[str, Any] = dict(bridge_conv="dynamic", decoder_attention="ese",
                                        refine_downsample="hwd", refine_dynamic=True)
-LITE_OPTIONS: dict[str, Any] = dict(width=0.125, stem_stride=2)
+LITE_OPTIONS: dict[str, Any] = dict(width=0.25, stem_stride=2, max_channels=64)
 
 
 class SPECNet(BASNet):
@@ -37,7 +41,7 @@ class SPECNet(BASNet):
 
 
 class SPECNetLite(SPECNet):
-    """SPECNet with the lite defaults (width 0.125, stem_stride 2); still overridable."""
+    """SPECNet with the lite defaults (width 0.25, max_channels 64, stem_stride 2); overridable."""
 
     name = "specnet_lite"
 
