@@ -75,7 +75,8 @@ def predict_saliency(rgb: np.ndarray, model: nn.Module | str | Path | None = Non
                      flip: bool = False) -> np.ndarray:
     """Saliency probability (float32 HxW in [0, 1]) of an HxWx3 uint8 RGB image, at its resolution.
 
-    ``flip=True`` averages the prediction with that of the mirrored image (about 1.6× the time).
+    ``flip=True`` averages the prediction with that of the mirrored image (about 1.8× the time:
+    59 vs 31 ms median for a 640×480 image with the shipped model on 2 CPU cores).
     """
     if not isinstance(model, nn.Module):
         model = load_model(model, device=device, deploy=True)

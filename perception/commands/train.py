@@ -72,9 +72,9 @@ def run(args) -> int:
     else:
         train, val = D.split(samples, args.val_fraction, seed=args.seed)
     resize = args.resize or int(round(args.size * 8 / 7))
-    cfg = TrainConfig(model=args.model, width=args.width, model_kwargs=parse_model_options(args.model_opt), epochs=args.epochs, batch_size=args.batch_size,
-                      lr=args.lr, lr_schedule=args.lr_schedule, optimizer=args.optimizer,
-                      weight_decay=args.weight_decay, size=args.size, resize=resize, eval_size=args.eval_size,
+    cfg = TrainConfig(model=args.model, width=args.width, model_kwargs=parse_model_options(args.model_opt),
+                      epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, lr_schedule=args.lr_schedule,
+                      optimizer=args.optimizer, weight_decay=args.weight_decay, size=args.size, resize=resize, eval_size=args.eval_size,
                       seed=args.seed, temp_epochs=args.temp_epochs, threads=args.threads,
                       time_limit_s=args.time_limit * 60 if args.time_limit else None, init=args.init)
     trainer = Trainer(cfg, train, val, args.out, device=args.device, progress=not args.no_progress)

@@ -10,11 +10,11 @@ Differences to BASNet, all switches of :class:`~perception.models.basnet.BASNet`
 ``specnet_lite`` is the CPU variant the project trains and ships: width 0.25 with every channel
 count capped at 64, stem_stride 2 (the network runs at half resolution; outputs are still
 resized to the input size). The cap keeps the deep 1/8–1/32 stages (most of the parameters) at
-the width-0.125 size while the shallow, full-detail stages get twice the channels:
-2.31 M parameters (9.2 MB fp32), 1.30 GMACs at 224², 6.76 at 512². The earlier lite shape (width 0.125, no
-cap: 1.72 M, 0.40 GMACs) is ``create("specnet_lite", width=0.125, max_channels=None)``. Full
-width: 109 M parameters (BASNet 87 M; the K=4 dynamic bridge holds 4 kernel banks), 98 GMACs at
-224².
+the width-0.125 size while the shallow, full-detail stages get twice the channels: 2.31 M
+parameters (9.2 MB fp32), 1.30 GMACs at 224², 6.76 at 512². The earlier lite shape (width
+0.125, no cap: 1.72 M, 0.40 GMACs) is ``create("specnet_lite", width=0.125, max_channels=None)``.
+Full width: 109 M parameters (BASNet 87 M; the K=4 dynamic bridge holds 4 kernel banks), 98
+GMACs at 224².
 """
 
 from __future__ import annotations
