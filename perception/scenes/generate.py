@@ -524,11 +524,31 @@ def _tuber_gt(tb: Tuber, out: RenderOutput, K: dict, T_bc: np.ndarray, occluder:
     return g
 
 
-def generate_scene(rng_or_seed=0, width: int | None = None, height: int | None = None,
-                   config: SceneConfig | None = None) -> Scene:
-    """Sample, render and annotate one scene (size: width/height, else config's, else 640x480).
+@dataclass
+class SceneLayout:
+    """A sampled scene before it is rendered: camera, light, soil, tubers and clutter, in the
+    robot base frame (metres). A physics engine may move the tubers (``Tuber.R`` / ``t``) and
+    clutter items (``pos`` / ``quat``) before :func:`render_layout` draws them, so the image
+    shows where they came to rest (:mod:`sp_motion.sim`). ``rng`` is the scene's generator,
+    partly consumed; :func:`render_layout` draws the sensor noise from it."""
 
-    Same seed and config => identical arrays (on the same Mesa / MuJoCo build)."""
+    cfg: SceneConfig
+    rng: np.random.Generator
+    seed: list
+    K: dict
+    fovy: float
+    T_bc: np.ndarray
+    cam_mode: str
+    soil: str
+    light: Lighting
+    tubers: list[Tuber]
+    items: list
+    soil_img: np.ndarray
+
+
+def sample_layout(rng_or_seed=0, width: int | None = None, height: int | None = None,
+                  config: SceneConfig | None = None) -> SceneLayout:
+    """Sample one scene's layout (what :func:`generate_scene` renders), nothing rendered yet."""
     cfg = _config(config, width, height)
     rng, seed = _rng(rng_or_seed)
     W, H = cfg.width, cfg.height
@@ -567,7 +587,17 @@ def generate_scene(rng_or_seed=0, width: int | None = None, height: int | None =
         if density > 0 and tb.t[2] < 0.5 * tb.mesh.spec.radius_m and rng.random() < cfg.rim_prob:
             c, rad = tb.centreline()
             items += clutter_mod.soil_rim(rng, c[:, :2], rad, soil, int(rng.integers(3, 9)))
+    return SceneLayout(cfg, rng, seed, K, fovy, T_bc, cam_mode, soil, light, bed.tubers, items, soil_img)
 
+
+def render_layout(layout: SceneLayout) -> Scene:
+    """Render and annotate a layout (the second half of :func:`generate_scene`)."""
+    cfg, rng, seed, K, fovy, T_bc = layout.cfg, layout.rng, layout.seed, layout.K, layout.fovy, layout.T_bc
+    cam_mode, soil, light, items, soil_img = layout.cam_mode, layout.soil, layout.light, layout.items, layout.soil_img
+    W, H = cfg.width, cfg.height
+    bed = _Bed()
+    for tb in layout.tubers:
+        bed.add(tb)
     objects: list[RenderObject] = []
     for tb in bed.tubers:
         m = tb.mesh
@@ -609,6 +639,14 @@ def generate_scene(rng_or_seed=0, width: int | None = None, height: int | None =
         "clutter": counts, "tubers": tubers_gt,
     }
     return Scene(rgb, depth_noisy, out.depth_m, inst, mask, camera, gt, meshes)
+
+
+def generate_scene(rng_or_seed=0, width: int | None = None, height: int | None = None,
+                   config: SceneConfig | None = None) -> Scene:
+    """Sample, render and annotate one scene (size: width/height, else config's, else 640x480).
+
+    Same seed and config => identical arrays (on the same Mesa / MuJoCo build)."""
+    return render_layout(sample_layout(rng_or_seed, width, height, config))
 
 
 def write_scene(scene: Scene, out_dir: str | Path, stem: str, labelme: bool = False, meshes: bool = False,
