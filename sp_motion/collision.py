@@ -322,6 +322,7 @@ class CollisionChecker:
             mask[self._soil_pairs if not soil else self._strict_pairs] = False
             self._active_mask[soil] = mask
         self._recent: dict = {}  # (q bytes, mode) -> distances of every pair (see _distances)
+        self._tcp_pairs = None  # see tcp_contacts
         self._mode = None
         self._set_mode(False)
 
@@ -605,6 +606,44 @@ class CollisionChecker:
         gos = self.geom_model.geometryObjects
         return Contact(gos[i].name, gos[j].name, float(d[k] + DISTANCE_TOL),
                        self._link_name(i), self._link_name(j))
+
+    def tcp_contacts(self, T_tcp: pin.SE3, *, slack: float = 0.0) -> list[Contact]:
+        """The robot geometries rigidly fixed to the TCP (hand, fingers) with the TCP at
+        ``T_tcp`` (world), against the scene objects they are paired with (not the ground, not
+        the soil floor, not the robot): every pair closer than its margin less ``slack`` (m),
+        closest first. No joint configuration is needed, so a grasp pose whose fingers would
+        sit in a neighbour can be refused before any IK; with ``slack`` covering the IK's
+        tolerance it refuses only poses that :meth:`in_collision` would refuse at every IK
+        solution of that pose. A cheap pre-filter, never a replacement for the full check."""
+        if self._tcp_pairs is None:
+            robot = self.robot
+            frame = robot.model.frames[robot.tcp_frame_id]
+            gos = self.geom_model.geometryObjects
+            statics = {j for name, (ids, _) in self._objects.items() if name not in ("ground", "soil_floor")
+                       for j in ids}
+            n_robot = len(self._link_of)
+            tcp_T = {}
+            for i in range(n_robot):
+                if gos[i].parentJoint == frame.parentJoint and i in self._moving:
+                    tcp_T[i] = frame.placement.inverse() * gos[i].placement
+            pairs = []
+            for k, (i, j) in enumerate(self._pairs):
+                for a, b in ((i, j), (j, i)):
+                    if a in tcp_T and b in statics:
+                        pairs.append((k, a, b, tcp_T[a]))
+            self._tcp_pairs = pairs
+        gos = self.geom_model.geometryObjects
+        req = coal.DistanceRequest()
+        out = []
+        for k, a, b, tcp_T_a in self._tcp_pairs:
+            Ma = T_tcp * tcp_T_a
+            Mb = gos[b].placement
+            res = coal.DistanceResult()
+            d = coal.distance(gos[a].geometry, coal.Transform3s(Ma.rotation, Ma.translation),
+                              gos[b].geometry, coal.Transform3s(Mb.rotation, Mb.translation), req, res)
+            if d - DISTANCE_TOL < self._pair_margins[k] - slack:  # compared as in_collision compares
+                out.append(Contact(gos[a].name, gos[b].name, float(d), self._link_name(a), self._link_name(b)))
+        return sorted(out, key=lambda c: c.distance)
 
     # --- motions --------------------------------------------------------------------------------
     def swept_bound(self, q0, q1) -> float:

@@ -44,7 +44,7 @@ from .errors import (
 from .grasp import Grasp
 from .ik import IKSolver, seeds_for, validate_start
 from .robot import Robot, load_robot
-from .targets import ApproachMode, GraspCandidate, approach_distances, grasp_candidates, pick_poses
+from .targets import ApproachMode, GraspCandidate, approach_distances, grasp_candidates, pick_poses, pregrasp_pose
 from .trajectory import GripperEvent, Segment, SegmentName, Trajectory
 from .validate import ValidationReport
 
@@ -54,6 +54,11 @@ DT_MIN, DT_MAX = 1e-4, 1e-2
 
 #: Every plan is validated at (at least) 1 kHz, whatever the export sampling.
 VALIDATION_DT = 1e-3
+#: The gripper pre-check (:meth:`PickPlanner._gripper_precheck`) refuses a candidate only when a
+#: pair is this much (m) inside its margin: more than the TCP error of the approach line as it is
+#: followed (the IK's 1e-4 m and 0.1° over the hand's ~0.2 m, about 0.45 mm, plus the line's
+#: ``line_tolerance``, 0.5 mm by default).
+PRECHECK_SLACK = 1.5e-3
 
 
 class PlanConfig(ConfigModel):
@@ -329,6 +334,23 @@ class PickPlanner:
                 raise direct from None
             return [np.array([q_start, home]), np.array([home, q_pre])]
 
+    def _gripper_precheck(self, cand: GraspCandidate) -> str | None:
+        """Why ``cand`` cannot work whatever the IK finds (the hand or a finger in a scene object
+        at the grasp pose or on the last ``min_approach_distance`` of the approach, which every
+        approach distance passes through), else None. Costs a few coal distance queries instead
+        of IK, lines, timing and a motion check; ``PRECHECK_SLACK`` covers the IK's tolerance,
+        so it refuses only what the full check would refuse too."""
+        if self.collision is None:
+            return None
+        c = self.config
+        g = cand.pose
+        for back in (0.0, 0.5 * c.min_approach_distance, c.min_approach_distance):
+            contacts = self.collision.tcp_contacts(pregrasp_pose(g, back) if back else g, slack=PRECHECK_SLACK)
+            if contacts:
+                where = "at the grasp pose" if not back else f"{back * 1e3:.0f} mm up the approach"
+                return f"approach collides {where} (gripper pre-check): {contacts[0]}"
+        return None
+
     def _candidate_ik(self, cand: GraspCandidate, q_start: np.ndarray, seeds) -> tuple[float, np.ndarray, float]:
         """Pre-grasp IK at the longest feasible approach distance: (distance, q_pre, cost)."""
         c = self.config
@@ -516,6 +538,10 @@ class PickPlanner:
             ranked = []
             for k in (k for k in cands if k.tier == tier):
                 o = outcomes[id(k)]
+                hit = self._gripper_precheck(k)
+                if hit is not None:
+                    o.status, o.reason = "failed", hit
+                    continue
                 try:
                     d, q_pre, cost = self._candidate_ik(k, q_start, seeds)
                 except PlanningError as exc:
