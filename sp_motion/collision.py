@@ -100,6 +100,24 @@ def _vertices(g) -> np.ndarray | None:
     return None
 
 
+def _bounding_sphere(g) -> tuple[np.ndarray, float]:
+    """(centre in the geometry's frame, radius) of a sphere holding geometry ``g``; an infinite
+    radius for a shape it does not know (never skipped by a broad phase)."""
+    v = _vertices(g)
+    if v is not None and len(v):
+        c = 0.5 * (v.min(axis=0) + v.max(axis=0))
+        return c, float(np.max(np.linalg.norm(v - c, axis=1)))
+    if isinstance(g, coal.Sphere):
+        return np.zeros(3), float(g.radius)
+    if isinstance(g, coal.Box):
+        return np.zeros(3), float(np.linalg.norm(g.halfSide))
+    if isinstance(g, coal.Capsule):
+        return np.zeros(3), float(g.radius + g.halfLength)
+    if isinstance(g, coal.Cylinder):
+        return np.zeros(3), float(np.hypot(g.radius, g.halfLength))
+    return np.zeros(3), np.inf
+
+
 def convex_hull(points) -> coal.ConvexBase:
     """The true convex hull of ``points`` (N ≥ 4, 3) as a coal convex (qhull through coal)."""
     pts = np.asarray(points, dtype=float).reshape(-1, 3)
@@ -616,26 +634,18 @@ class CollisionChecker:
         tolerance it refuses only poses that :meth:`in_collision` would refuse at every IK
         solution of that pose. A cheap pre-filter, never a replacement for the full check."""
         if self._tcp_pairs is None:
-            robot = self.robot
-            frame = robot.model.frames[robot.tcp_frame_id]
-            gos = self.geom_model.geometryObjects
-            statics = {j for name, (ids, _) in self._objects.items() if name not in ("ground", "soil_floor")
-                       for j in ids}
-            n_robot = len(self._link_of)
-            tcp_T = {}
-            for i in range(n_robot):
-                if gos[i].parentJoint == frame.parentJoint and i in self._moving:
-                    tcp_T[i] = frame.placement.inverse() * gos[i].placement
-            pairs = []
-            for k, (i, j) in enumerate(self._pairs):
-                for a, b in ((i, j), (j, i)):
-                    if a in tcp_T and b in statics:
-                        pairs.append((k, a, b, tcp_T[a]))
-            self._tcp_pairs = pairs
+            self._tcp_pairs = self._tcp_pair_table()
+        pairs, ks, a_ids, b_ids, ca, ra, cb, rb = self._tcp_pairs
+        if not pairs:
+            return []
         gos = self.geom_model.geometryObjects
+        # broad phase: bounding spheres (a TCP-rigid geometry's centre moved with the pose)
+        c = ca @ T_tcp.rotation.T + T_tcp.translation
+        gap = np.linalg.norm(c - cb, axis=1) - ra - rb
         req = coal.DistanceRequest()
         out = []
-        for k, a, b, tcp_T_a in self._tcp_pairs:
+        for n in np.flatnonzero(gap - DISTANCE_TOL < self._pair_margins[ks] - slack):
+            k, a, b, tcp_T_a = pairs[n]
             Ma = T_tcp * tcp_T_a
             Mb = gos[b].placement
             res = coal.DistanceResult()
@@ -644,6 +654,35 @@ class CollisionChecker:
             if d - DISTANCE_TOL < self._pair_margins[k] - slack:  # compared as in_collision compares
                 out.append(Contact(gos[a].name, gos[b].name, float(d), self._link_name(a), self._link_name(b)))
         return sorted(out, key=lambda c: c.distance)
+
+    def _tcp_pair_table(self):
+        """The pairs :meth:`tcp_contacts` checks, with bounding spheres for its broad phase:
+        (pairs [(pair index, TCP-rigid geometry, static object geometry, tcp_T_geometry)], pair
+        indices, geometry ids a / b, sphere centres of a in the TCP frame, radii of a, world
+        sphere centres of b, radii of b)."""
+        robot = self.robot
+        frame = robot.model.frames[robot.tcp_frame_id]
+        gos = self.geom_model.geometryObjects
+        statics = {j for name, (ids, _) in self._objects.items() if name not in ("ground", "soil_floor")
+                   for j in ids}
+        tcp_T = {i: frame.placement.inverse() * gos[i].placement for i in range(len(self._link_of))
+                 if gos[i].parentJoint == frame.parentJoint and i in self._moving}
+        pairs = []
+        for k, (i, j) in enumerate(self._pairs):
+            for a, b in ((i, j), (j, i)):
+                if a in tcp_T and b in statics:
+                    pairs.append((k, a, b, tcp_T[a]))
+        ca, ra, cb, rb = [], [], [], []
+        for _, a, b, T in pairs:
+            c, r = _bounding_sphere(gos[a].geometry)
+            ca.append(T.act(c))
+            ra.append(r)
+            c, r = _bounding_sphere(gos[b].geometry)
+            cb.append(gos[b].placement.act(c))
+            rb.append(r)
+        ks = np.array([p[0] for p in pairs], dtype=int)
+        return (pairs, ks, np.array([p[1] for p in pairs], dtype=int), np.array([p[2] for p in pairs], dtype=int),
+                np.array(ca).reshape(-1, 3), np.array(ra), np.array(cb).reshape(-1, 3), np.array(rb))
 
     # --- motions --------------------------------------------------------------------------------
     def swept_bound(self, q0, q1) -> float:
