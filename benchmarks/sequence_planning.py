@@ -25,7 +25,8 @@ depth=data.depth_m)``. Measured:
 (c) **limit violations**: ``sp_motion.validate.validate_trajectory(traj, limits, dt=1e-3)`` again.
 (d) **planning time per pick**: ``PickRecord.timing_ms`` summed (the record of a tuber retried at
     the end holds its last try only); median / p95 over picked tubers and over all records; the
-    transfer legs that needed OMPL (``transfers`` value ``"ompl"``) and OMPL's own time
+    transfer legs through one fixed via point (``"via"``, tried before OMPL), the legs that needed
+    OMPL (``transfers`` value ``"ompl"``) and OMPL's own time
     (``SequencePlan.timing_ms["ompl"]``, failed tries included).
 (e) **skip reasons**: histogram of the first 40 characters.
 
@@ -318,7 +319,7 @@ def main(argv=None) -> int:
     n_gt = Counter()
     n_planned = Counter()
     picked_ms, all_ms, reasons = [], [], Counter()
-    legs, ompl_legs, picks_with_ompl, ompl_ms = 0, 0, 0, []
+    legs, ompl_legs, picks_with_ompl, ompl_ms, via_legs = 0, 0, 0, [], 0
     coll_samples, coll_events, coll_seqs, coll_examples = Counter(), Counter(), 0, []
     events_by_seg, missed = Counter(), Counter()
     limit_fail, scene_errors, n_picked, n_records, n_dets = [], [], 0, 0, 0
@@ -359,6 +360,7 @@ def main(argv=None) -> int:
                     picked_ms.append(rec.planning_ms)
                     legs += len(rec.transfers)
                     k = sum(v == "ompl" for v in rec.transfers.values())
+                    via_legs += sum(v == "via" for v in rec.transfers.values())
                     ompl_legs += k
                     picks_with_ompl += k > 0
                     if target_of.get(rec.tuber) is None:
@@ -435,6 +437,7 @@ def main(argv=None) -> int:
         f"{pct(picked_ms, 50):.1f} / {pct(picked_ms, 95):.1f} / {max(picked_ms, default=float('nan')):.1f}")
     row("planning ms per pick, all records: median / p95 / max",
         f"{pct(all_ms, 50):.1f} / {pct(all_ms, 95):.1f} / {max(all_ms, default=float('nan')):.1f}")
+    row("legs through one via point (before OMPL)", f"{via_legs} of {legs} transfer legs")
     row("OMPL: legs / picks needing it", f"{ompl_legs} of {legs} transfer legs; {picks_with_ompl} of "
         f"{n_picked} picks")
     tot = float(sum(ompl_ms))

@@ -10,7 +10,7 @@ JSON layout (SI units, joint order of ``joint_names``, base frame; poses 4×4 ro
      "picks": [{"tuber", "status", "reason", "shape_class",
                 "grasp": {"point": [3], "axis": [3], "width": float | null} | null,
                 "place": int | null, "release_point": [3] | null, "t_start", "t_end",
-                "transfers": {leg: "direct" | "ompl"}, "timing_ms": {stage: ms}}],
+                "transfers": {leg: "direct" | "via" | "ompl"}, "timing_ms": {stage: ms}}],
      "obstacles": [Obstacle.to_dict()], "cell": WorkCell.to_dict(),
      "limits": {"q_min", "q_max", "qd_max", "qdd_max", "qddd_max"}, "timing_ms": {..}}
 
@@ -48,7 +48,7 @@ if TYPE_CHECKING:
 
 SCHEMA = "sp_motion.sequence/1"
 PICK_STATUSES = ("picked", "skipped")
-TRANSFER_METHODS = ("direct", "ompl")
+TRANSFER_METHODS = ("direct", "via", "ompl")
 
 
 def segment_names() -> tuple[str, ...]:

@@ -1,5 +1,7 @@
 """Collision-free joint-space transfer between two configurations: the straight joint line when
-it is free, else OMPL's RRTConnect around the obstacles.
+it is free, else a path through one via point (:data:`VIA_LIFTS`: the joint-space midpoint with
+the second joint — the shoulder — turned by a few fixed angles, which lifts the arm over what
+blocked the line), else OMPL's RRTConnect around the obstacles.
 
 Every edge is checked continuously, not at samples. The straight line, every motion the
 planner tries and every segment of the returned polyline go through
@@ -51,6 +53,11 @@ CORNER_ROUNDS = 2
 CORNER_CUTS = (0.8, 0.4)
 #: Slack (rad) on the joint limits for the start and goal (IK solutions sit on them).
 LIMIT_TOL = 1e-9
+#: Via points tried before OMPL, in order: the midpoint of the two ends with the second joint
+#: (index 1, the shoulder of the arms here) moved by these angles (rad), clipped into the limits.
+#: Measured on 30 generated pick-and-place scenes (FR3): each of the 12 legs that needed OMPL
+#: (42-112 ms of OMPL each) was free through the first of them, checked in 2-7 ms.
+VIA_LIFTS = (-0.3, 0.3, -0.6, 0.6)
 
 
 class TransferConfig(ConfigModel):
@@ -67,6 +74,7 @@ class TransferConfig(ConfigModel):
     what: ClassVar[str] = "transfer config"
 
     timeout: Positive = 1.0
+    via: bool = True
     simplify_time: NonNegative = 0.2
     planner: Literal["RRTConnect"] = "RRTConnect"
     range: Positive | None = None
@@ -77,11 +85,12 @@ class TransferConfig(ConfigModel):
 @dataclass
 class TransferPath:
     """A transfer: ``waypoints`` (N ≥ 2, nq) from q_start to q_goal joined by straight joint
-    segments, each checked continuously; ``method`` "direct" (the straight line, N = 2) or
-    "ompl"; ``planning_ms`` the whole call, ``ompl_ms`` OMPL's solve + simplify (0 for direct)."""
+    segments, each checked continuously; ``method`` "direct" (the straight line, N = 2), "via"
+    (through one :data:`VIA_LIFTS` via point, N = 3) or "ompl"; ``planning_ms`` the whole call,
+    ``ompl_ms`` OMPL's solve + simplify (0 unless "ompl")."""
 
     waypoints: np.ndarray
-    method: Literal["direct", "ompl"]
+    method: Literal["direct", "via", "ompl"]
     planning_ms: float
     ompl_ms: float
 
@@ -119,11 +128,31 @@ def plan_transfer(checker: CollisionChecker, q_start, q_goal, config: TransferCo
     direct = np.array([qa, qb])
     if checker.check_motion(direct, fingers_in_soil, resolution=cfg.resolution) is None:
         return TransferPath(direct, "direct", (time.perf_counter() - t0) * 1e3, 0.0)
+    if cfg.via:
+        for via in via_points(robot, qa, qb):
+            path = np.array([qa, via, qb])
+            if (not checker.in_collision(via, fingers_in_soil)
+                    and checker.check_motion(path, fingers_in_soil, resolution=cfg.resolution) is None):
+                return TransferPath(path, "via", (time.perf_counter() - t0) * 1e3, 0.0)
 
     t1 = time.perf_counter()
     waypoints = _plan_ompl(checker, qa, qb, cfg, what, fingers_in_soil)
     t2 = time.perf_counter()
     return TransferPath(waypoints, "ompl", (t2 - t0) * 1e3, (t2 - t1) * 1e3)
+
+
+def via_points(robot, qa: np.ndarray, qb: np.ndarray) -> list[np.ndarray]:
+    """The via points tried between ``qa`` and ``qb`` (see :data:`VIA_LIFTS`), distinct from
+    both ends and from each other."""
+    lo, hi = robot.limits.q_min, robot.limits.q_max
+    out: list[np.ndarray] = []
+    for lift in VIA_LIFTS:
+        v = 0.5 * (qa + qb)
+        v[min(1, robot.nq - 1)] += lift
+        v = np.clip(v, lo, hi)
+        if all(np.max(np.abs(v - w)) > DUPLICATE_TOL for w in (qa, qb, *out)):
+            out.append(v)
+    return out
 
 
 class _Checks:

@@ -75,7 +75,7 @@ def test_from_plan_equals_file_read_back(seq, files):
             assert [s.name for s in own] == list(SEQUENCE_SEGMENTS)
             assert own[0].t_start == p.t_start and own[-1].t_end == p.t_end
             assert p.place is not None and p.release_point.shape == (3,) and p.grasp_point.shape == (3,)
-            assert set(p.transfers.values()) <= {"direct", "ompl"}
+            assert set(p.transfers.values()) <= {"direct", "via", "ompl"}
         else:
             assert not own and p.reason
     assert [g.action for g in sf.gripper] == ["open", "close", "open"] * len(sf.picked)
@@ -155,7 +155,7 @@ def test_malformed_files_one_line(case, small_doc, tmp_path):
     if expected is not None:
         assert msg == f"{p}: {expected}"
     elif case == "bad transfer":
-        assert "transfers.transfer is 'teleport', expected one of direct, ompl" in msg
+        assert "transfers.transfer is 'teleport', expected one of direct, via, ompl" in msg
     else:
         assert msg.startswith(f"{p}: obstacles[0]: ") and "radius" in msg
 

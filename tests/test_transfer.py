@@ -61,7 +61,7 @@ def test_wall_needs_ompl_and_the_path_is_free(fr3, ends):
     c = _walled(fr3)
     qa, qb = ends
     assert c.check_motion(np.array([qa, qb])) is not None, "the wall must block the straight line"
-    p = plan_transfer(c, qa, qb)
+    p = plan_transfer(c, qa, qb, TransferConfig(via=False))  # OMPL itself (no via points first)
     assert p.method == "ompl" and len(p.waypoints) >= 3 and p.ompl_ms > 0
     assert p.planning_ms >= p.ompl_ms
     assert np.array_equal(p.waypoints[0], qa) and np.array_equal(p.waypoints[-1], qb)
@@ -88,8 +88,8 @@ def test_wall_needs_ompl_and_the_path_is_free(fr3, ends):
 
 def test_same_seed_same_answer(fr3, ends):
     c = _walled(fr3)
-    a = plan_transfer(c, *ends, TransferConfig(seed=3))
-    b = plan_transfer(c, *ends, TransferConfig(seed=3))
+    a = plan_transfer(c, *ends, TransferConfig(seed=3, via=False))
+    b = plan_transfer(c, *ends, TransferConfig(seed=3, via=False))
     assert a.method == b.method == "ompl"
     assert np.array_equal(a.waypoints, b.waypoints)
 
@@ -107,8 +107,29 @@ def test_goal_in_the_box_is_refused(fr3, ends):
 def test_timeout_is_typed_and_names_the_leg(fr3, ends):
     c = _walled(fr3, size=(0.6, 0.05, 0.5), center=(0.6, 0.0, 0.25))
     with pytest.raises(TransferTimeoutError, match=r"transfer to the crate: .*0\.01 s") as info:
-        plan_transfer(c, *ends, TransferConfig(timeout=0.01), what="transfer to the crate")
+        plan_transfer(c, *ends, TransferConfig(timeout=0.01, via=False), what="transfer to the crate")
     assert isinstance(info.value, PlanningError)
+
+
+def test_a_via_point_before_ompl(fr3, ends):
+    """A wall the straight line meets: one of the fixed via points (the midpoint with the shoulder
+    turned) gets over it before OMPL is asked; the path is checked continuously, densely free and
+    inside the limits. (A tall wide wall blocks every via path: that is OMPL's case.)"""
+    from sp_motion.transfer import via_points
+
+    qa, qb = ends
+    c = _walled(fr3, size=(0.05, 0.05, 0.2), center=(0.5, 0.0, 0.1))
+    assert c.check_motion(np.array([qa, qb])) is not None, "the wall must block the straight line"
+    p = plan_transfer(c, qa, qb)
+    assert p.method == "via" and p.ompl_ms == 0.0 and p.waypoints.shape == (3, fr3.nq)
+    assert any(np.array_equal(p.waypoints[1], v) for v in via_points(fr3, qa, qb))
+    assert np.array_equal(p.waypoints[0], qa) and np.array_equal(p.waypoints[-1], qb)
+    assert c.check_motion(p.waypoints) is None and _dense_free(c, p.waypoints) == []
+    lim = fr3.limits
+    assert np.all(p.waypoints >= lim.q_min) and np.all(p.waypoints <= lim.q_max)
+    # a tall wide wall: no via point clears it
+    tall = _walled(fr3, size=(0.6, 0.05, 0.9), center=(0.6, 0.0, 0.45))
+    assert all(tall.check_motion(np.array([qa, v, qb])) is not None for v in via_points(fr3, qa, qb))
 
 
 def test_config_is_validated():
