@@ -101,6 +101,7 @@ class SceneConfig:
     rim_prob: float = 0.4  # chance of soil crumbs along a deeply sunk tuber
     class_probs: dict[str, float] | None = None  # None: tuber.CLASS_PROBS
     banana_prob: float | None = None  # share of strongly bent class A tubers; None: tuber.BANANA_PROB
+    max_tuber_width: float | None = None  # m; e.g. the gripper's opening (trials); None: no limit
     texture_size: int = 768
     bed_half: float = 0.55
     depth_noise: DepthNoise = field(default_factory=DepthNoise)
@@ -571,7 +572,7 @@ def sample_layout(rng_or_seed=0, width: int | None = None, height: int | None = 
     for _ in range(1, n + 1):
         target = (names[rng.choice(len(names), p=np.array(list(probs.values())) / sum(probs.values()))]
                   if names else None)
-        mesh = sample_tuber(rng, target, banana_prob=cfg.banana_prob)
+        mesh = sample_tuber(rng, target, banana_prob=cfg.banana_prob, max_width=cfg.max_tuber_width)
         tb = _place(rng, bed, mesh, region, cfg, len(bed.tubers) + 1)
         if tb is not None:
             bed.add(tb)

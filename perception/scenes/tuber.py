@@ -225,14 +225,28 @@ def robust_class(length_m: float, width_m: float) -> str | None:
 
 
 def sample_tuber(rng: np.random.Generator, target_class: str | None = None, max_tries: int = 50,
-                 banana_prob: float | None = None) -> TuberMesh:
-    """A tuber mesh whose measured class equals the target class with a safe margin."""
+                 banana_prob: float | None = None, max_width: float | None = None) -> TuberMesh:
+    """A tuber mesh whose measured class equals the target class with a safe margin.
+
+    ``max_width`` (m): no wider than this (e.g. what a gripper can take). A wider B, C or
+    unclassified sample is scaled down as a whole (their classes depend on L/W and an upper
+    length bound, which shrinking keeps); a wider A is drawn again (shrinking could break its
+    minimum length). None (default) draws exactly as before."""
+    import dataclasses
+
     if target_class is None:
         names = list(CLASS_PROBS)
         target_class = names[rng.choice(len(names), p=list(CLASS_PROBS.values()))]
     for _ in range(max_tries):
-        mesh = build_mesh(sample_spec(rng, target_class, banana_prob), rng)
-        if robust_class(mesh.length_m, mesh.width_m) == target_class:
+        spec = sample_spec(rng, target_class, banana_prob)
+        if max_width is not None and 2 * spec.radius_m > max_width * 0.98:
+            if target_class == "A":
+                continue
+            f = max_width * rng.uniform(0.75, 0.97) / (2 * spec.radius_m)
+            spec = dataclasses.replace(spec, chord_m=spec.chord_m * f, radius_m=spec.radius_m * f)
+        mesh = build_mesh(spec, rng)
+        if robust_class(mesh.length_m, mesh.width_m) == target_class and (
+                max_width is None or mesh.width_m <= max_width):
             return mesh
     from perception.errors import SceneError
 

@@ -1,0 +1,325 @@
+"""One closed-loop pick trial in physics.
+
+Seeded scene (:func:`perception.scenes.generate.sample_layout`, tubers in the cell's pick
+region) → the bodies settle in the physics cell → the camera renders them
+(:func:`~perception.scenes.generate.render_layout`) → :func:`sp_motion.pipeline.perceive` with
+the shipped SPECNet (never ground-truth masks) → the grasp policy → :func:`plan_sequence` →
+execution (:class:`~sp_motion.sim.engine.Engine`) → one outcome per tuber.
+
+Outcomes (``TuberOutcome.status`` / ``reason``):
+
+- ``placed``: picked, and lying inside the crate at the end; ``picked``: lifted at least
+  ``lift_success`` (0.10 m) above its rest height with both fingers on it at the end of its
+  lift, but not in the crate at the end (reason ``dropped``).
+- ``failed`` with one reason: ``not_detected`` (no accepted detection covers it), ``no_plan``
+  (detected, the sequence skipped it), ``collision`` (during its pick the robot, or the tuber
+  carried, pressed on something it was not allowed to touch with more than ``contact_force``),
+  ``wrong_tuber`` (the fingers lifted another body), ``missed`` (the fingers closed on nothing),
+  ``slipped`` (held after closing, lost before the end of the lift), ``disturbed_other`` (an
+  earlier pick moved it more than ``disturb_distance`` before its own grasp, and its grasp
+  failed).
+
+A tuber counts as *visible* when the camera sees at least ``visible_fraction`` of it (the
+generator's ground truth); rates are over visible tubers.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any, ClassVar, Literal
+
+import numpy as np
+from pydantic import Field
+
+from ..config import ConfigModel, Fraction, NonNegative, Positive
+from ..errors import InputError, SpMotionError
+from ..grasp_policy import GraspPolicy
+from .model import CellModel, PhysicsConfig
+
+Engine = Literal["mujoco", "franky-sim"]
+ENGINES = ("mujoco", "franky-sim")
+REASONS = ("not_detected", "no_plan", "missed", "slipped", "dropped", "collision", "wrong_tuber",
+           "disturbed_other")
+SCENE_TAG = 1400  # trial scenes are seeded (SCENE_TAG, seed): never the training sets' seeds
+
+
+class TrialConfig(ConfigModel):
+    """What a trial runs: the robot and cell (bundled names or YAML paths), the scene sampler's
+    tuber count, image size, the physics, the grasp policy and the success thresholds (m, N)."""
+
+    what: ClassVar[str] = "trial config"
+
+    robot: str = "fr3"
+    cell: str = "fr3_bed"
+    engine: Engine = "mujoco"
+    n_tubers: tuple[int, int] = (3, 6)
+    width: int = 640
+    height: int = 480
+    region_inset: NonNegative = 0.03  # tubers are placed this far inside the pick region
+    # The Franka hand opens 80 mm: wider tubers cannot be taken by it at all (see the note in
+    # the README); None samples the generator's full size range.
+    max_tuber_width: Positive | None = 0.07
+    physics: PhysicsConfig = Field(default_factory=PhysicsConfig)
+    policy: GraspPolicy = Field(default_factory=GraspPolicy)
+    lift_success: Positive = 0.10
+    disturb_distance: Positive = 0.03
+    contact_force: Positive = 10.0
+    visible_fraction: Fraction = 0.5
+
+
+@dataclass
+class TuberOutcome:
+    id: int
+    shape_class: str
+    visible: bool
+    status: str  # placed | picked | failed
+    reason: str  # "" when placed
+    lift_height_m: float
+    rest_position: list[float]
+    final_position: list[float]
+    in_crate: bool
+    detection: int | None = None
+    events: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["class"] = d.pop("shape_class")
+        return d
+
+
+@dataclass
+class TrialResult:
+    seed: int
+    engine: str
+    tubers: list[TuberOutcome]
+    cycle_time_s: float
+    planning_ms: float
+    timing_s: dict[str, float] = field(default_factory=dict)
+    artifacts: Any = None  # scene, sequence, execution (not serialized)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"seed": self.seed, "engine": self.engine, "tubers": [t.to_dict() for t in self.tubers],
+                "cycle_time_s": round(self.cycle_time_s, 6), "planning_ms": round(self.planning_ms, 3)}
+
+
+@dataclass
+class TrialArtifacts:
+    layout: Any
+    scene: Any
+    perception: Any
+    sequence: Any
+    execution: Any
+    cell_model: Any
+    det_to_gt: dict[int, int]
+
+
+def scene_config(cfg: TrialConfig, cell):
+    """The scene sampler's config for trials: tubers inside the cell's pick region."""
+    from perception.scenes.generate import SceneConfig
+
+    r = cell.pick_region
+    i = cfg.region_inset
+    return SceneConfig(width=cfg.width, height=cfg.height, n_tubers=tuple(cfg.n_tubers),
+                       tuber_region=(r.x[0] + i, r.x[1] - i, r.y[0] + i, r.y[1] - i), rim_prob=0.0,
+                       max_tuber_width=cfg.max_tuber_width)
+
+
+def settled_scene(seed: int, cfg: TrialConfig, cell, robot):
+    """Sample the layout of trial ``seed``, settle it in physics, render it: (layout, cell model, scene)."""
+    from perception.scenes.generate import render_layout, sample_layout
+
+    layout = sample_layout((SCENE_TAG, int(seed)), config=scene_config(cfg, cell))
+    # Leaves lying on a tuber would float once the tuber settles (they have no physics).
+    layout.items = [it for it in layout.items if not it.meta.get("on_tuber")]
+    cm = CellModel(layout, cell, cell.q_home(robot), cfg.physics)
+    cm.lift_out()
+    cm.settle()
+    cm.write_back()
+    return layout, cm, render_layout(layout)
+
+
+def match_detections(result, instance: np.ndarray) -> dict[int, int]:
+    """Accepted detection index -> ground-truth tuber id: the instance most of its mask covers."""
+    out = {}
+    for i, det in enumerate(result.detections):
+        inst = det.instance
+        x, y, w, h = inst.bbox
+        roi = instance[y:y + h, x:x + w][inst.roi_mask.astype(bool)]
+        ids, counts = np.unique(roi[roi > 0], return_counts=True)
+        if len(ids):
+            out[i] = int(ids[np.argmax(counts)])
+    return out
+
+
+def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None, remove_after_render=(),
+              keep_artifacts: bool = False) -> TrialResult:
+    """Run trial ``seed`` (see the module docstring). ``remove_after_render``: tuber ids taken
+    out of the physics after the camera saw them (perception plans for a tuber that is gone)."""
+    from ..cell import load_cell
+    from ..pipeline import perceive
+    from ..robot import load_robot
+    from ..sequence import plan_sequence
+    from .engine import Engine as PhysicsEngine
+
+    cfg = config or TrialConfig()
+    if cfg.engine != "mujoco":
+        raise InputError(f"engine {cfg.engine!r} runs through sp_motion.sim.franky (run_trial runs 'mujoco')")
+    timing = {}
+    t0 = time.perf_counter()
+    cell = load_cell(cfg.cell)
+    robot = load_robot(cfg.robot)
+    layout, cm, scene = settled_scene(seed, cfg, cell, robot)
+    timing["scene_s"] = time.perf_counter() - t0
+    gt = {g["id"]: g for g in scene.gt["tubers"]}
+    rest = {b.tuber_id: cm.position(b) for b in cm.tubers()}
+    for tid in remove_after_render:
+        cm.remove(cm.tuber(int(tid)))
+
+    t1 = time.perf_counter()
+    from perception.camera import Camera
+
+    camera = Camera.from_dict(scene.camera)
+    result = perceive(scene.rgb, scene.depth_m, camera)
+    det_to_gt = match_detections(result, scene.instance)
+    cfg.policy.apply_to(result, float(cell.ground_z))
+    timing["perception_s"] = time.perf_counter() - t1
+    t2 = time.perf_counter()
+    try:
+        seq = plan_sequence(robot, result, cell, depth=scene.depth_m, plan_config=plan_config)
+    except SpMotionError as exc:  # the whole sequence failed: every detected tuber is no_plan
+        planning_ms = (time.perf_counter() - t2) * 1e3
+        outs = _classify(cfg, cm, cell, gt, rest, det_to_gt, None, [], None, set())
+        for o in outs:
+            if o.reason == "no_plan":
+                o.events = [f"sequence planning failed: {type(exc).__name__}: {exc}"]
+        return TrialResult(int(seed), cfg.engine, outs, 0.0, planning_ms, timing)
+    planning_ms = (time.perf_counter() - t2) * 1e3
+    timing["planning_s"] = planning_ms / 1e3
+
+    # Which loose body each executed pick is for, and when.
+    body_index = {b.tuber_id: k for k, b in enumerate(cm.bodies) if b.kind == "tuber"}
+    windows = []  # (pick record, gt id, body index, t_close, t_lift_end, t_release)
+    closes = [e for e in seq.gripper if e.action == "close"]
+    opens = [e for e in seq.gripper if e.action == "open"]
+    for rec in seq.picks:
+        if rec.status != "picked":
+            continue
+        gid = det_to_gt.get(rec.tuber, -1)
+        seg = {s.name: s for s in rec.segments}
+        t_close = next((e.t for e in closes if rec.t_start - 1e-9 <= e.t <= rec.t_end + 1e-9), seg["grasp"].t_start)
+        t_lift = seg["lift"].t_end
+        t_rel = next((e.t for e in opens if e.t > t_lift), rec.t_end)
+        windows.append((rec, gid, body_index.get(gid, -1), t_close, t_lift, t_rel))
+
+    def active(t):
+        for rec, _gid, k, *_ in windows:
+            if rec.t_start - 1e-9 <= t <= rec.t_end + 1e-9:
+                return rec, k
+        return None, -1
+
+    def allowed(t):
+        return active(t)[1]
+
+    def carried(t):
+        for rec, _gid, k, _tc, _t_lift, t_rel in windows:
+            seg = {s.name: s for s in rec.segments}
+            if seg["lift"].t_start + 0.3 <= t <= t_rel:
+                return k
+        return -1
+
+    t3 = time.perf_counter()
+    engine = PhysicsEngine(cm, contact_force=cfg.contact_force)
+    traj = seq.trajectory
+    t, q, qd, qdd = traj.sample_uniform(cm.model.opt.timestep)
+    cm.reset_robot(q[0], width=0.08)
+    ex = engine.run(t, q, qd, qdd, _with_forces(seq.gripper, windows, cfg.physics.gripper_force),
+                    allowed=allowed, carried=carried)
+    timing["execution_s"] = time.perf_counter() - t3
+
+    outcomes = _classify(cfg, cm, cell, gt, rest, det_to_gt, seq, windows, ex, set(map(int, remove_after_render)))
+    res = TrialResult(int(seed), cfg.engine, outcomes, float(traj.duration), planning_ms, timing)
+    if keep_artifacts:
+        res.artifacts = TrialArtifacts(layout, scene, result, seq, ex, cm, det_to_gt)
+    return res
+
+
+@dataclass
+class _Close:
+    t: float
+    action: str
+    width: float
+    force: float | None = None
+
+
+def _with_forces(events, windows, default_force: float):
+    """The sequence's gripper events, each close carrying its pick's policy force."""
+    out = []
+    for e in events:
+        force = None
+        if e.action == "close":
+            for rec, *_ in windows:
+                if rec.t_start - 1e-9 <= e.t <= rec.t_end + 1e-9 and rec.grasp is not None:
+                    force = rec.grasp.meta.get("grasp_force")
+        out.append(_Close(e.t, e.action, e.width, default_force if force is None else force))
+    return out
+
+
+def in_crate(cell, p: np.ndarray) -> bool:
+    """Whether a point (base frame) lies inside the crate's inner volume."""
+    M = cell.crate_pose()
+    local = M.rotation.T @ (np.asarray(p) - M.translation)
+    sx, sy, h = cell.crate.inner_size
+    return bool(abs(local[0]) <= sx / 2 and abs(local[1]) <= sy / 2 and -0.005 <= local[2] <= h)
+
+
+def _classify(cfg, cm, cell, gt, rest, det_to_gt, seq, windows, ex, removed) -> list[TuberOutcome]:
+    gt_to_det = {}
+    for i, g in det_to_gt.items():
+        gt_to_det.setdefault(g, i)
+    win_of = {w[1]: w for w in windows}
+    outs = []
+    for b_index, b in enumerate(cm.bodies):
+        if b.kind != "tuber":
+            continue
+        tid = b.tuber_id
+        g = gt[tid]
+        z0 = rest[tid]
+        traj = ex.positions[:, b_index] if ex is not None else np.array([z0])
+        final = traj[-1]
+        visible = bool(g["visible_px"] > 0 and g["visible_fraction"] >= cfg.visible_fraction)
+        lift = float(np.max(traj[:, 2]) - z0[2]) if tid not in removed else 0.0
+        crate = bool(tid not in removed and in_crate(cell, final))
+        status, reason, events = "failed", "", []
+        if tid not in gt_to_det:
+            reason = "not_detected"
+        elif tid not in win_of:
+            reason = "no_plan"
+        else:
+            rec, _gid, k, t_close, t_lift, t_rel = win_of[tid]
+            i_close, i_lift = ex.index(t_close), ex.index(t_lift)
+            i_start = ex.index(rec.t_start)
+            events = [f"{e.t:.3f}s {e.a}-{e.b} {e.force:.0f}N" for e in ex.events
+                      if rec.t_start <= e.t <= rec.t_end]
+            lifted = float(traj[i_lift, 2] - z0[2]) if tid not in removed else 0.0
+            held_end = ex.held[i_lift] == b_index
+            held_any = np.any(ex.held[i_close:i_lift + 1] == b_index)
+            other = ex.held[i_lift]
+            moved_before = float(np.linalg.norm(traj[i_start, :2] - z0[:2])) if tid not in removed else 0.0
+            if events:
+                reason = "collision"
+            elif held_end and lifted >= cfg.lift_success:
+                status = "placed" if crate else "picked"
+                reason = "" if crate else "dropped"
+            elif moved_before > cfg.disturb_distance:
+                reason = "disturbed_other"
+            elif other >= 0 and other != b_index:
+                reason = "wrong_tuber"
+            elif held_any:
+                reason = "slipped"
+            else:
+                reason = "missed"
+        outs.append(TuberOutcome(int(tid), g.get("shape_class") or "unclassified", visible, status, reason,
+                                 round(lift, 6), [round(float(x), 6) for x in z0],
+                                 [round(float(x), 6) for x in final], crate, gt_to_det.get(tid), events))
+    return outs
