@@ -1,0 +1,86 @@
+"""Per-shape-class grasp policy: how deep below the seen surface the fingers close, with what force.
+
+Perception hands over the grasp point D on the tuber's visible top surface (seed 000). A
+parallel gripper closing there pinches only the crown of the tuber; its pads must close around
+the widest section, about half the tuber's height lower. The policy moves the tool centre point
+(fingertip centre) down to ``height_fraction`` of the seen top's height above the soil (0.5: the
+middle of a tuber lying on the soil), never so far that the fingertips come closer than
+``tip_clearance`` to the soil (the pads reach ``finger_below_tcp`` past the tool centre point on
+the Franka hand), nor so far that the palm (``palm_above_tcp`` above the tool centre point)
+comes within ``palm_clearance`` of the seen top; it may also set the gripper force per class.
+Lowering by a fraction of the measured width was tried first: a tuber resting on its bent back
+is taller than it is wide. Values are data (YAML, ``GraspPolicy.from_yaml``) so trials and
+sweeps can tune them.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import ClassVar
+
+import numpy as np
+from pydantic import Field
+
+from .config import ConfigModel, Fraction, NonNegative
+
+SHAPE_CLASSES = ("A", "B", "C", "unclassified")
+
+
+class ClassGrasp(ConfigModel):
+    """One class's grasp: ``height_fraction`` (tool centre point height above the soil, as a
+    fraction of the seen top's), ``force`` (N per finger; None = the robot's / the trial's)."""
+
+    what: ClassVar[str] = "class grasp"
+
+    height_fraction: Fraction = 0.5
+    force: NonNegative | None = None
+
+
+def _default_classes() -> dict[str, ClassGrasp]:
+    return {k: ClassGrasp() for k in SHAPE_CLASSES}
+
+
+class GraspPolicy(ConfigModel):
+    """Grasp policy per shape class (see the module docstring); lengths in metres."""
+
+    what: ClassVar[str] = "grasp policy"
+
+    classes: dict[str, ClassGrasp] = Field(default_factory=_default_classes)
+    tip_clearance: NonNegative = 0.004
+    finger_below_tcp: NonNegative = 0.009
+    palm_above_tcp: NonNegative = 0.045
+    palm_clearance: NonNegative = 0.015
+
+    def for_class(self, shape_class: str | None) -> ClassGrasp:
+        return self.classes.get(shape_class or "unclassified") or self.classes.get("unclassified") or ClassGrasp()
+
+    def depth(self, grasp, ground_z: float) -> float:
+        """How far (m) below ``grasp.point`` (base frame, z up) the tool centre point goes."""
+        c = self.for_class(grasp.shape_class)
+        top = float(grasp.point[2]) - ground_z
+        room = min(top - self.tip_clearance - self.finger_below_tcp, self.palm_above_tcp - self.palm_clearance)
+        return float(np.clip((1.0 - c.height_fraction) * top, 0.0, max(room, 0.0)))
+
+    def apply(self, grasp, ground_z: float = 0.0):
+        """A copy of ``grasp`` (a base-frame :class:`sp_motion.grasp.Grasp`) with its point
+        lowered by :meth:`depth`; ``meta["grasp_depth"]`` (m) and ``meta["grasp_force"]`` record
+        what was applied."""
+        if grasp.frame != "base":
+            return grasp
+        g = copy.copy(grasp)
+        dz = self.depth(grasp, ground_z)
+        g.point = grasp.point - np.array([0.0, 0.0, dz])
+        g.meta = dict(grasp.meta)
+        g.meta["grasp_depth"] = dz
+        force = self.for_class(grasp.shape_class).force
+        if force is not None:
+            g.meta["grasp_force"] = float(force)
+        return g
+
+    def apply_to(self, result, ground_z: float = 0.0):
+        """Apply to every accepted detection of a :class:`perception.detect.DetectionResult`
+        (in place: each ``detection.grasp`` is replaced); returns ``result``."""
+        for det in result.detections:
+            if det.grasp is not None:
+                det.grasp = self.apply(det.grasp, ground_z)
+        return result
