@@ -308,40 +308,45 @@ class SequencePlanner:
         wall_top = float(cell.crate.inner_size[2])
         drop_z = max(float(drop0[2]), release_z + 0.03)
         last: SpMotionError | None = None
-        ranked = []
-        for n_rot, R in enumerate(self._place_rotations()):
-            drop = self._fit_in_crate(drop0[:2], R, body)
-            # on top of the tubers already there: release with the carried body clear of them
-            top = self._stack_top(body, R, drop)
-            rz = max(release_z, top + carried_height + self.config.release_clearance)
-            if rz - carried_height > floor_z + wall_top - 0.01:  # it would not land inside the walls
-                last = PlanningError(f"the crate is full at drop point {k} (tubers stacked to "
-                                     f"{(top - floor_z) * 1e3:.0f} mm)")
-                continue
-            T_drop = pin.SE3(R, np.array([drop[0], drop[1], max(drop_z, rz + 0.03)]))
-            try:
-                q_drop = self.picker.ik.solve_many(T_drop, [q_lift, self.q_home], posture=q_lift,
-                                                   what="place").q
-            except PlanningError as exc:
-                last = exc
-                continue
-            # along the crate's long side first (tubers then lie side by side), the cheaper turn first
-            ranked.append((n_rot // 2, float(np.max(np.abs(q_drop - q_lift) / self.picker.timing_limits.qd_max)),
-                           R, q_drop,
-                           drop, rz))
-        ranked.sort(key=lambda r: r[:2])
-        for _, _, R, q_drop, drop, rz in ranked:
-            T_drop = pin.SE3(R, np.array([drop[0], drop[1], max(drop_z, rz + 0.03)]))
-            T_rel = pin.SE3(R, np.array([drop[0], drop[1], rz]))
-            try:
-                contacts = self.checker.contacts(q_drop)
-                if contacts:
-                    raise PlanningError(f"drop pose collides: {contacts[0]}")
-                pieces = [("transfer_place", p) for p in self._timed_transfer(q_lift, q_drop, "transfer_place")]
-                down = self._line(q_drop, T_drop, T_rel, "place")
-                return pieces + [("place", down)], down.q_end, T_rel.translation.copy()
-            except SpMotionError as exc:
-                last = exc
+        rotations = list(enumerate(self._place_rotations()))
+        # along the crate's long side first (tubers then lie side by side), then across it: the
+        # second pair's IK is only solved when neither of the first pair works
+        for group in sorted({n_rot // 2 for n_rot, _ in rotations}):
+            ranked = []
+            for n_rot, R in rotations:
+                if n_rot // 2 != group:
+                    continue
+                drop = self._fit_in_crate(drop0[:2], R, body)
+                # on top of the tubers already there: release with the carried body clear of them
+                top = self._stack_top(body, R, drop)
+                rz = max(release_z, top + carried_height + self.config.release_clearance)
+                if rz - carried_height > floor_z + wall_top - 0.01:  # it would not land inside the walls
+                    last = PlanningError(f"the crate is full at drop point {k} (tubers stacked to "
+                                         f"{(top - floor_z) * 1e3:.0f} mm)")
+                    continue
+                T_drop = pin.SE3(R, np.array([drop[0], drop[1], max(drop_z, rz + 0.03)]))
+                try:
+                    q_drop = self.picker.ik.solve_many(T_drop, [q_lift, self.q_home], posture=q_lift,
+                                                       what="place").q
+                except PlanningError as exc:
+                    last = exc
+                    continue
+                # the cheaper turn first
+                ranked.append((float(np.max(np.abs(q_drop - q_lift) / self.picker.timing_limits.qd_max)),
+                               n_rot, R, q_drop, drop, rz))
+            ranked.sort(key=lambda r: r[:2])
+            for _, _, R, q_drop, drop, rz in ranked:
+                T_drop = pin.SE3(R, np.array([drop[0], drop[1], max(drop_z, rz + 0.03)]))
+                T_rel = pin.SE3(R, np.array([drop[0], drop[1], rz]))
+                try:
+                    contacts = self.checker.contacts(q_drop)
+                    if contacts:
+                        raise PlanningError(f"drop pose collides: {contacts[0]}")
+                    pieces = [("transfer_place", p) for p in self._timed_transfer(q_lift, q_drop, "transfer_place")]
+                    down = self._line(q_drop, T_drop, T_rel, "place")
+                    return pieces + [("place", down)], down.q_end, T_rel.translation.copy()
+                except SpMotionError as exc:
+                    last = exc
         raise PlanningError(f"no place at drop point {k}: {last}" if last else f"no place at drop point {k}")
 
     # --- main --------------------------------------------------------------------------------
