@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass, field
-from typing import Any, ClassVar, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
 from pydantic import Field
@@ -53,7 +53,8 @@ class TrialConfig(ConfigModel):
     robot: str = "fr3"
     cell: str = "fr3_bed"
     engine: Engine = "mujoco"
-    n_tubers: tuple[int, int] = (3, 6)
+    n_tubers: Annotated[list[Annotated[int, Field(ge=1, le=20)]], Field(min_length=2, max_length=2)] = \
+        Field(default_factory=lambda: [3, 6])  # inclusive range
     width: int = 640
     height: int = 480
     region_inset: NonNegative = 0.03  # tubers are placed this far inside the pick region

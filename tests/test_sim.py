@@ -1,0 +1,92 @@
+"""Physics trials (sp_motion.sim): the cell model, settling, execution and the outcome checks.
+
+Checks are independent where they can be: masses from the mesh volume (divergence theorem),
+crate containment and lift heights from MuJoCo's own body poses, the camera's ground truth
+against the physics poses."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sp_motion.cell import load_cell
+from sp_motion.robot import load_robot
+from sp_motion.sim.model import PhysicsConfig, tuber_pieces, welded_mesh
+from sp_motion.sim.trial import TrialConfig, run_trial, settled_scene
+
+SEED = 4  # two tubers (classes unclassified and A), both picked and placed with the defaults
+CFG = dict(n_tubers=[2, 2])
+
+
+def _volume(V, F):
+    tri = V[F]
+    return float(np.sum(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2]))) / 6.0)
+
+
+@pytest.fixture(scope="module")
+def settled():
+    cell = load_cell("fr3_bed")
+    return settled_scene(SEED, TrialConfig(**CFG), cell, load_robot("fr3"))
+
+
+def test_tuber_bodies_mass_pieces_and_rest(settled):
+    layout, cm, scene = settled
+    m, d = cm.model, cm.data
+    assert len(cm.tubers()) == 2
+    for b in cm.tubers():
+        mesh = b.ref.mesh
+        rings = len(mesh.centre)
+        sectors1 = (len(mesh.vertices) - 2) // rings
+        V, F = welded_mesh(mesh.vertices, mesh.faces, rings, sectors1, mesh.centre)
+        vol = _volume(V, F)
+        assert vol > 0  # outward winding everywhere
+        assert m.body_mass[b.body_id] == pytest.approx(1050.0 * vol, rel=1e-3)
+        pieces = tuber_pieces(mesh.vertices, rings, sectors1, PhysicsConfig().tuber_pieces)
+        # Every mesh vertex belongs to a piece; neighbouring pieces share a ring (no gaps).
+        got = np.unique(np.concatenate(pieces).round(12), axis=0)
+        assert len(got) == len(np.unique(mesh.vertices.round(12), axis=0))
+        for a, c in zip(pieces, pieces[1:]):
+            assert len({tuple(p) for p in a.round(12)} & {tuple(p) for p in c.round(12)}) >= sectors1 - 1
+        # Settled: at rest on (not in) the soil, and the camera's ground truth is this pose.
+        assert cm.lowest_z(b) > -0.002
+        assert np.linalg.norm(d.cvel[b.body_id][3:]) < 0.01
+        gt = next(g for g in scene.gt["tubers"] if g["id"] == b.tuber_id)
+        np.testing.assert_allclose(np.asarray(gt["pose_base"])[:3, 3], d.xpos[b.body_id], atol=1e-6)
+
+
+def test_trial_picks_and_places_both_tubers():
+    r = run_trial(SEED, TrialConfig(**CFG), keep_artifacts=True)
+    assert [t.status for t in r.tubers] == ["placed", "placed"], [(t.status, t.reason, t.events) for t in r.tubers]
+    cm, cell = r.artifacts.cell_model, load_cell("fr3_bed")
+    M = cell.crate_pose()
+    sx, sy, _h = cell.crate.inner_size
+    for t in r.tubers:
+        b = cm.tuber(t.id)
+        # Independently: the body's whole collision shape lies inside the crate's inner walls.
+        pts = []
+        for g in b.geom_ids:
+            if cm.model.geom_contype[g]:
+                mid = cm.model.geom_dataid[g]
+                a, n = cm.model.mesh_vertadr[mid], cm.model.mesh_vertnum[mid]
+                pts.append(cm.model.mesh_vert[a:a + n] @ cm.data.geom_xmat[g].reshape(3, 3).T + cm.data.geom_xpos[g])
+        local = (np.vstack(pts) - M.translation) @ M.rotation
+        assert np.all(np.abs(local[:, 0]) <= sx / 2 + 1e-3) and np.all(np.abs(local[:, 1]) <= sy / 2 + 1e-3)
+        assert local[:, 2].min() > -2e-3
+        assert t.lift_height_m >= 0.10
+    assert r.artifacts.execution.tracking_error_max < 0.02  # rad: the arm followed the plan
+    assert r.cycle_time_s > 0 and r.planning_ms > 0
+
+
+def test_no_gripper_force_picks_nothing():
+    cfg = TrialConfig(**CFG, physics=PhysicsConfig(gripper_force=0.0))
+    r = run_trial(SEED, cfg)
+    assert all(t.status == "failed" for t in r.tubers)
+    assert {t.reason for t in r.tubers} <= {"missed", "slipped"}
+    assert max(t.lift_height_m for t in r.tubers) < 0.05
+
+
+def test_tuber_removed_after_render_is_missed():
+    r = run_trial(SEED, TrialConfig(**CFG), remove_after_render=[1])
+    by_id = {t.id: t for t in r.tubers}
+    assert by_id[1].status == "failed" and by_id[1].reason == "missed"
+    assert by_id[2].status == "placed"
