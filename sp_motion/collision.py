@@ -276,6 +276,7 @@ class CollisionChecker:
         self._lever_cache: dict[int, np.ndarray] = {}  # geom id -> its lever arms (nv,)
         self._chain_cache: dict[int, np.ndarray] = {}  # joint -> mask of the joints moving it
         self._defer, self._dirty = 0, False  # see batch()
+        self._sphere_cache: dict[int, tuple] = {}  # id(geometry) -> (geometry, centre, radius)
         self.ground_z: float | None = None
         if ground_z is not None:
             self.set_ground(ground_z)
@@ -303,17 +304,22 @@ class CollisionChecker:
             return
         self._dirty = False
         gm = self.geom_model
-        gm.removeAllCollisionPairs()
         self._pairs = sorted(self._pair_margin)
-        for i, j in self._pairs:
-            gm.addCollisionPair(pin.CollisionPair(i, j))
+        # one call instead of one per pair; pinocchio lists an upper-triangular map row by row,
+        # i.e. in the same (i, j) order as self._pairs (checked below)
+        n_geoms = len(gm.geometryObjects)
+        pair_map = np.zeros((n_geoms, n_geoms), dtype=bool)
+        if self._pairs:
+            ii, jj = np.array(self._pairs).T
+            pair_map[ii, jj] = True
+        gm.setCollisionPairs(pair_map, True)
+        if gm.collisionPairs and (len(gm.collisionPairs) != len(self._pairs)
+                                  or (gm.collisionPairs[0].first, gm.collisionPairs[0].second) != self._pairs[0]
+                                  or (gm.collisionPairs[-1].first, gm.collisionPairs[-1].second) != self._pairs[-1]):
+            raise RuntimeError("pinocchio's collision pair order differs from the checker's")  # pragma: no cover
         self.geom_data = pin.GeometryData(gm)
         self._data = self.robot.model.createData()
-        for k, (i, j) in enumerate(self._pairs):
-            m = self._pair_margin[(i, j)]
-            req = self.geom_data.collisionRequests[k]
-            req.security_margin = m
-            req.enable_contact = False
+        # (only distances are computed: the collision requests' margins are never read)
         # coal's GJK starts from the support vertex where the pair's previous run ended (its
         # solver keeps it even under DefaultGuess), and pinocchio writes each result's guess back
         # into the request: answers then differ by up to GJK's tolerance (observed 0.9 µm) with
@@ -437,17 +443,18 @@ class CollisionChecker:
         """
         if not name or name in ("ground", "soil_floor"):
             raise InputError(f"invalid scene object name {name!r}")
-        self.remove_object(name)
         m, allowed, geometry = self._object_args(f"scene object {name!r}", margin, allowed_links, geometry)
-        gid = self._add_static(name, geometry, pin.SE3.Identity() if placement is None else placement)
-        for i in self._moving:
-            if self._link_of[i] not in allowed:
-                self._add_pair(i, gid, m)
-        for a, (i, _) in self._attached.items():  # carried objects meet it like links do
-            om = self._attached_object_margin.get(a)
-            self._add_pair(i, gid, m if om is None else om)
-        self._objects[name] = ([gid], m)
-        self._rebuild()
+        with self.batch():  # the replaced object's removal and the addition: one rebuild
+            self.remove_object(name)
+            gid = self._add_static(name, geometry, pin.SE3.Identity() if placement is None else placement)
+            for i in self._moving:
+                if self._link_of[i] not in allowed:
+                    self._add_pair(i, gid, m)
+            for a, (i, _) in self._attached.items():  # carried objects meet it like links do
+                om = self._attached_object_margin.get(a)
+                self._add_pair(i, gid, m if om is None else om)
+            self._objects[name] = ([gid], m)
+            self._rebuild()
 
     def _object_args(self, what: str, margin, allowed_links, geometry):
         """(margin, allowed link set, geometry as checked) of a new object, or an InputError."""
@@ -510,8 +517,12 @@ class CollisionChecker:
         """
         if not name or name in ("ground", "soil_floor") or name in self._objects:
             raise InputError(f"invalid attached object name {name!r}")
-        self.detach(name)
         m, allowed, geometry = self._object_args(f"attached object {name!r}", margin, allowed_links, geometry)
+        with self.batch():  # the detach of a previous one and the attach: one rebuild
+            self.detach(name)
+            self._attach(name, geometry, tcp_T_object, m, allowed, object_margin)
+
+    def _attach(self, name, geometry, tcp_T_object, m, allowed, object_margin) -> None:
         robot = self.robot
         frame = robot.model.frames[robot.tcp_frame_id]
         placement = frame.placement * (pin.SE3.Identity() if tcp_T_object is None else tcp_T_object)
@@ -673,11 +684,21 @@ class CollisionChecker:
                 if a in tcp_T and b in statics:
                     pairs.append((k, a, b, tcp_T[a]))
         ca, ra, cb, rb = [], [], [], []
+        cache = self._sphere_cache
+        if len(cache) > 4 * len(gos):
+            cache.clear()
+
+        def sphere(g):
+            hit = cache.get(id(g))
+            if hit is None or hit[0] is not g:  # keyed by identity, the geometry kept alive with it
+                hit = cache[id(g)] = (g, *_bounding_sphere(g))
+            return hit[1], hit[2]
+
         for _, a, b, T in pairs:
-            c, r = _bounding_sphere(gos[a].geometry)
+            c, r = sphere(gos[a].geometry)
             ca.append(T.act(c))
             ra.append(r)
-            c, r = _bounding_sphere(gos[b].geometry)
+            c, r = sphere(gos[b].geometry)
             cb.append(gos[b].placement.act(c))
             rb.append(r)
         ks = np.array([p[0] for p in pairs], dtype=int)

@@ -499,14 +499,9 @@ class PickPlanner:
             more = f" (+{len(contacts) - 3} more pairs)" if len(contacts) > 3 else ""
             raise StartStateError(f"start configuration is in collision: {shown}{more}")
 
-    # --- main ------------------------------------------------------------------------------------
-    def plan(self, grasp: Grasp, q_start=None) -> PickPlan:
-        """Plan a pick of ``grasp`` (base frame) from ``q_start`` (default: home).
-
-        Raises StartStateError, InputError, NoFeasibleCandidateError (an UnreachableError, with
-        every candidate's reason). A plan failing the 1 kHz validation is never returned.
-        """
-        clock = _Clock()
+    def check_grasp(self, grasp: Grasp) -> None:
+        """The InputErrors of :meth:`plan` that the grasp alone decides (not a Grasp, not in the
+        base frame, wider than the gripper, a grip width above the opening)."""
         robot, c = self.robot, self.config
         if not isinstance(grasp, Grasp):
             raise InputError(f"plan_pick needs a sp_motion.Grasp, got {type(grasp).__name__}")
@@ -519,6 +514,17 @@ class PickPlanner:
         if c.grip_width is not None and c.grip_width > self._open_width(grasp):
             raise InputError(f"config grip_width {c.grip_width * 1e3:.0f} mm exceeds the opening before the "
                              f"grasp ({self._open_width(grasp) * 1e3:.0f} mm): the gripper would open to 'close'")
+
+    # --- main ------------------------------------------------------------------------------------
+    def plan(self, grasp: Grasp, q_start=None) -> PickPlan:
+        """Plan a pick of ``grasp`` (base frame) from ``q_start`` (default: home).
+
+        Raises StartStateError, InputError, NoFeasibleCandidateError (an UnreachableError, with
+        every candidate's reason). A plan failing the 1 kHz validation is never returned.
+        """
+        clock = _Clock()
+        robot, c = self.robot, self.config
+        self.check_grasp(grasp)
         q_start = validate_start(robot, robot.q_home if q_start is None else q_start)
         if self.collision is not None:
             self.check_start(q_start)

@@ -490,6 +490,13 @@ class SequencePlanner:
         obstacle = tubers.get(i)
         t = time.perf_counter()
         try:
+            self.picker.check_grasp(grasp)  # e.g. wider than the gripper: before the scene is touched
+        except InputError as exc:
+            rec.reason = f"{type(exc).__name__}: {exc}"
+            rec.retry = False  # never pickable
+            rec.timing_ms = {"pick": (time.perf_counter() - t) * 1e3}
+            return rec, [], [], q_now
+        try:
             # the gripper may touch its own tuber only: re-add it with the gripper's links allowed
             if obstacle is not None:
                 geom, M = obstacle.geometry()
