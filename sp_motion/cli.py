@@ -18,6 +18,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("sp_motion.commands.demo", "run the full RGB-D -> pick plan demo on the bundled scene"),
     "pick-all": ("sp_motion.commands.pick_all", "plan picking every tuber of an RGB-D frame into the crate"),
     "execute": ("sp_motion.commands.execute", "stream a plan to a Franka arm (libfranka)"),
+    "trials": ("sp_motion.commands.trials", "closed-loop pick trials in physics, success by shape class"),
     "detect": ("perception.commands.detect", "detect grasps in an RGB-D image"),
     "scenes": ("perception.commands.scenes", "generate RGB-D scenes with ground truth"),
     "train": ("perception.commands.train", "train a saliency segmentation model"),
