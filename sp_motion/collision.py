@@ -325,6 +325,7 @@ class CollisionChecker:
         # into the request: answers then differ by up to GJK's tolerance (observed 0.9 µm) with
         # what was asked before. So each query restarts every pair from one fixed guess.
         self._dist_requests = list(self.geom_data.distanceRequests)
+        self._dist_results = list(self.geom_data.distanceResults)  # the same objects, filled per query
         for r in self._dist_requests:
             r.gjk_initial_guess = coal.GJKInitialGuess.CachedGuess
         # finger-vs-ground pairs: "strict" (ground + margin) or "soil" (deeper floor, no margin)
@@ -588,7 +589,7 @@ class CollisionChecker:
                 r.cached_gjk_guess = _GUESS
                 r.cached_support_func_guess = _HINT
             pin.computeDistances(self.robot.model, self._data, self.geom_model, self.geom_data, q)
-            d = np.fromiter((r.min_distance for r in self.geom_data.distanceResults), dtype=float,
+            d = np.fromiter((r.min_distance for r in self._dist_results), dtype=float,
                             count=len(self._pairs)) - DISTANCE_TOL
             d[~self._active_mask[bool(self._mode)]] = np.inf
             if len(self._recent) >= 8:
