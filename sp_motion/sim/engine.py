@@ -77,6 +77,7 @@ class Engine:
         # Kv / Kp of the servos: the set-point lead that feeds q̇_d forward.
         self.lead = m.actuator_biasprm[self.arm_act, 2] / m.actuator_biasprm[self.arm_act, 1]
         self._force = np.zeros(6)
+        self._closing: float | None = None
         self.set_hand("open", 0.08)
 
     # --- hand -----------------------------------------------------------------------------------
@@ -85,21 +86,30 @@ class Engine:
         a = self.hand
         f = c.gripper_force if force is None else float(force)
         if action == "close":
-            # A velocity servo whose gain reaches the force limit exactly when the fingers stall:
-            # it never saturates while they move (MuJoCo's implicit integration assumes the
-            # unclamped force law; a stiffer servo hit the clamp and chattered open).
-            kv = 1.02 * 2 * f / c.gripper_speed
-            m.actuator_gainprm[a, :3] = [kv, 0.0, 0.0]
-            m.actuator_biasprm[a, :3] = [0.0, 0.0, -kv]
-            m.actuator_forcerange[a] = [-2 * f, 2 * f]
-            d.ctrl[a] = -c.gripper_speed
+            # Force control without a clamp: each step the tendon stiffness is set so that it
+            # pulls with exactly 2 f at the current opening (see _close_step), plus damping that
+            # limits the closing speed to gripper_speed. Nothing saturates, so MuJoCo's implicit
+            # integration sees the true force law (a clamped velocity servo chattered open).
+            self._closing = f
+            m.actuator_gainprm[a, :3] = [0.0, 0.0, 0.0]
+            m.actuator_biasprm[a, :3] = [0.0, 0.0, -2 * f / c.gripper_speed]
+            m.actuator_forcerange[a] = [-1e4, 1e4]
+            d.ctrl[a] = 0.0
+            self._close_step()
         elif action == "open":
+            self._closing = None
             m.actuator_gainprm[a, :3] = [_OPEN_KP, 0.0, 0.0]
             m.actuator_biasprm[a, :3] = [0.0, -_OPEN_KP, -_OPEN_KV]
             m.actuator_forcerange[a] = [-140.0, 140.0]
             d.ctrl[a] = float(np.clip(width, 0.0, 0.08)) / 2
         else:
             raise InputError(f"unknown gripper action {action!r}")
+
+    def _close_step(self) -> None:
+        f = self._closing
+        if f is not None:
+            L = float(self.cm.data.actuator_length[self.hand])
+            self.cm.model.actuator_biasprm[self.hand, 1] = -2 * f / max(L, 0.002)
 
     def width(self) -> float:
         return float(self.cm.data.qpos[self.cm.finger_qpos].sum())
@@ -159,6 +169,7 @@ class Engine:
             lead = 0.0 if holding else self.lead * qd[i]
             d.ctrl[self.arm_act] = q[i] + lead
             d.qfrc_applied[cm.arm_dof] = d.qfrc_bias[cm.arm_dof] + Mqdd[cm.arm_dof]
+            self._close_step()
             mujoco.mj_step(m, d)
             err_max = max(err_max, float(np.abs(d.qpos[cm.arm_qpos] - q[i]).max()))
             if k % self.check_every == 0 and d.ncon:
