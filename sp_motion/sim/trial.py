@@ -33,7 +33,7 @@ import numpy as np
 from pydantic import Field
 
 from ..config import ConfigModel, Fraction, NonNegative, Positive
-from ..errors import InputError, SpMotionError
+from ..errors import SpMotionError
 from ..grasp_policy import GraspPolicy
 from .model import CellModel, PhysicsConfig
 
@@ -164,8 +164,6 @@ def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None,
     from .engine import Engine as PhysicsEngine
 
     cfg = config or TrialConfig()
-    if cfg.engine != "mujoco":
-        raise InputError(f"engine {cfg.engine!r} runs through sp_motion.sim.franky (run_trial runs 'mujoco')")
     timing = {}
     t0 = time.perf_counter()
     cell = load_cell(cfg.cell)
@@ -230,6 +228,17 @@ def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None,
         return -1
 
     t3 = time.perf_counter()
+    if cfg.engine == "franky-sim":
+        from . import franky
+
+        tr = franky.execute(cm, seq)
+        timing["execution_s"] = time.perf_counter() - t3
+        outcomes = franky.classify(cfg, cm, cell, gt, rest, det_to_gt, windows, tr,
+                                   set(map(int, remove_after_render)))
+        res = TrialResult(int(seed), cfg.engine, outcomes, float(seq.trajectory.duration), planning_ms, timing)
+        if keep_artifacts:
+            res.artifacts = TrialArtifacts(layout, scene, result, seq, tr, cm, det_to_gt)
+        return res
     engine = PhysicsEngine(cm, contact_force=cfg.contact_force)
     traj = seq.trajectory
     t, q, qd, qdd = traj.sample_uniform(cm.model.opt.timestep)
