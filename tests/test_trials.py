@@ -125,20 +125,18 @@ def _no_crate_cell(tmp_path):
     return path
 
 
-@pytest.mark.parametrize("case", ["n0", "engine", "franky", "ray", "ray_syntax", "no_crate", "out_file", "force",
+@pytest.mark.parametrize("case", ["n0", "engine", "ray", "ray_syntax", "no_crate", "out_file", "force",
                                   "trial_config"])
 def test_cli_bad_input(case, tmp_path, capsys):
     out = tmp_path / "out"
     args = ["trials", "--n", "1", "--seed", "0", "--out", str(out)]
-    expect = {"n0": "--n", "engine": "--engine", "franky": "not implemented", "ray": "--ray-address",
+    expect = {"n0": "--n", "engine": "--engine", "ray": "--ray-address",
               "ray_syntax": "--ray-address", "no_crate": "crate", "out_file": "is a file",
               "force": "--gripper-force", "trial_config": "gripper_force"}[case]
     if case == "n0":
         args[2] = "0"
     elif case == "engine":
         args += ["--engine", "bullet"]
-    elif case == "franky":
-        args += ["--engine", "franky-sim"]
     elif case == "ray":
         args += ["--ray-address", f"127.0.0.1:{_free_port()}"]
     elif case == "ray_syntax":
@@ -165,8 +163,6 @@ def test_run_trials_refuses_bad_arguments():
         run_trials(0, 0)
     with pytest.raises(ValueError, match="seed must be"):
         run_trials(1, -1)
-    with pytest.raises(ValueError, match="not implemented"):
-        run_trials(1, 0, TrialConfig(engine="franky-sim"))
 
 
 def test_ray_address_that_is_not_ray(monkeypatch):

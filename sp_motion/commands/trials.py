@@ -13,8 +13,6 @@ import argparse
 import math
 from pathlib import Path
 
-from ..errors import InputError
-
 
 def _count(lo: int):
     def parse(text: str) -> int:
@@ -91,9 +89,6 @@ def build_config(args: argparse.Namespace):
     cfg = TrialConfig.from_yaml(args.trial_config) if args.trial_config else TrialConfig()
     if args.engine is not None:
         cfg.engine = args.engine
-    if cfg.engine != "mujoco":
-        raise InputError(f"--engine {cfg.engine}: not implemented yet (sp_motion.sim.trial.run_trial runs "
-                         "'mujoco' only)")
     plan_config = PlanConfig.from_yaml(args.config) if args.config else None
     if args.cell is not None:
         cell = load_cell(args.cell)

@@ -130,8 +130,6 @@ def run_trials(n: int, seed: int, config: TrialConfig | None = None, *, plan_con
     keep each failed trial's replay HTML in ``result.artifacts`` (:class:`FailureReplay`)."""
     n, seed, workers = _check_counts(n, seed, workers)
     cfg = config or TrialConfig()
-    if cfg.engine != "mujoco":
-        raise InputError(f"engine {cfg.engine!r} is not implemented for trials yet (run_trial runs 'mujoco' only)")
     if workers == 1 and ray_address is None:
         bar = _Progress(n, progress)
         try:
