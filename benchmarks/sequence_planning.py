@@ -31,7 +31,8 @@ depth=data.depth_m)``. Measured:
 (e) **skip reasons**: histogram of the first 40 characters.
 
 Run: ``.venv/bin/python benchmarks/sequence_planning.py [--scenes 50] [--seed 0] [--robot fr3]
-[--cell fr3_bed] [--perception mask|model] [--data DIR] [--rate 1000]``. Generation costs about
+[--cell fr3_bed] [--perception mask|model] [--method centroid|auto|nearest-contour] [--data DIR]
+[--rate 1000]``. Generation costs about
 0.5 s per scene; ``--data DIR`` generates into DIR once and reuses it afterwards.
 """
 
@@ -292,6 +293,9 @@ def main(argv=None) -> int:
     ap.add_argument("--robot", default="fr3")
     ap.add_argument("--cell", default="fr3_bed")
     ap.add_argument("--perception", choices=("mask", "model"), default="mask")
+    ap.add_argument("--method", choices=("centroid", "auto", "nearest-contour"), default="centroid",
+                    help="grasp pixel method of perceive (default: the pipeline's, centroid; 'auto' "
+                         "takes the nearest contour point where a bent tuber's centroid is off its mask)")
     ap.add_argument("--data", type=Path, default=None, help="scene folder: reused if it holds the scenes")
     ap.add_argument("--rate", type=float, default=1000.0, help="dense check sample rate (Hz)")
     ap.add_argument("--match-radius", type=float, default=0.03)
@@ -329,9 +333,9 @@ def main(argv=None) -> int:
         data = load_scene(folder, stem)
         cam = data.camera_model()
         if a.perception == "mask":
-            result = perceive(data.rgb, data.depth_m, cam, mask=data.mask)
+            result = perceive(data.rgb, data.depth_m, cam, mask=data.mask, method=a.method)
         else:
-            result = perceive(data.rgb, data.depth_m, cam)
+            result = perceive(data.rgb, data.depth_m, cam, method=a.method)
         dets = result.detections
         n_dets += len(dets)
         t0 = time.perf_counter()
@@ -413,7 +417,7 @@ def main(argv=None) -> int:
 
     cmd = "python benchmarks/sequence_planning.py " + " ".join(sys.argv[1:] if argv is None else argv)
     print(f"\n# sequence planning: {len(stems)} scenes ({N_TUBERS[0]}-{N_TUBERS[1]} tubers, clutter on), "
-          f"robot {a.robot}, cell {a.cell}, perception {a.perception}")
+          f"robot {a.robot}, cell {a.cell}, perception {a.perception}, grasp method {a.method}")
     print(f"\n`{cmd}`  \ndata: {folder} (seed {a.seed}; ready in {t_gen:.0f} s)  \n{machine_line()}\n")
     print("| measure | value |\n|---|---|")
 
