@@ -225,6 +225,7 @@ class SaliencyDataset(Dataset):
         self.hflip, self.vflip, self.labels = hflip, vflip, labels
         self.cache = {} if cache else None
         self.rng = np.random.default_rng(seed)
+        self.index_seed: int | None = None  # set by reseed_per_index
 
     def __len__(self) -> int:
         return len(self.samples)
@@ -232,6 +233,16 @@ class SaliencyDataset(Dataset):
     def reseed(self, seed: int) -> None:
         """Make this epoch's augmentation reproducible (the trainer calls it per epoch)."""
         self.rng = np.random.default_rng(seed)
+        self.index_seed = None
+
+    def reseed_per_index(self, seed: int) -> None:
+        """Draw each item's crop and flips from ``(seed, index)`` instead of one running stream.
+
+        The augmentation then no longer depends on the order items are fetched in, nor on
+        which process fetches them: a data-parallel run sees the same crops as a
+        single-process run over the same global batches.
+        """
+        self.index_seed = int(seed) % (1 << 63)
 
     def resized(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         """The i-th pair resized to the working size (uint8 image, uint8 mask 0..255)."""
@@ -249,11 +260,12 @@ class SaliencyDataset(Dataset):
         img, mask = self.resized(i)
         if self.train:
             s, r = self.size, self.resize
-            y, x = self.rng.integers(0, r - s + 1, 2)
+            rng = self.rng if self.index_seed is None else np.random.default_rng((self.index_seed, int(i)))
+            y, x = rng.integers(0, r - s + 1, 2)
             img, mask = img[y:y + s, x:x + s], mask[y:y + s, x:x + s]
-            if self.hflip and self.rng.random() < 0.5:
+            if self.hflip and rng.random() < 0.5:
                 img, mask = img[:, ::-1], mask[:, ::-1]
-            if self.vflip and self.rng.random() < 0.5:
+            if self.vflip and rng.random() < 0.5:
                 img, mask = img[::-1], mask[::-1]
         m = torch.from_numpy(np.ascontiguousarray(mask, dtype=np.float32) / 255.0)[None]
         return normalize(img), m

@@ -12,6 +12,18 @@ Output folder::
     OUT/train_state.pt   optimizer / scheduler / RNG state for --resume
     OUT/history.json     per-epoch losses, validation scores, lr, temperature, wall time
     OUT/curves.png       loss and validation metric curves (written at the end)
+
+Data-parallel (``dist=DistContext``, see :mod:`perception.segmentation.distributed`): the
+model is wrapped in DistributedDataParallel (BatchNorm synchronised unless ``sync_bn=False``),
+a DistributedSampler gives each rank ``batch_size`` images of each global batch of
+``batch_size × world_size`` (one permutation per epoch, whatever the world size), augmentation
+is drawn per image (:meth:`SaliencyDataset.reseed_per_index`), so a one-process run with
+``world_invariant_data=True`` and the global batch sees the same batches; the logged
+losses are means over ranks, rank 0 alone validates and writes the files above, and every
+rank resumes from the same ``last.pt`` / ``train_state.pt``.
+
+``python -m perception.segmentation.train ARGS`` is ``sp-motion train ARGS`` (what torchrun
+starts: ``torchrun --nproc-per-node K -m perception.segmentation.train ARGS``).
 """
 
 from __future__ import annotations
@@ -60,6 +72,9 @@ class TrainConfig:
     amp: bool = True  # used on CUDA only
     time_limit_s: float | None = None  # stop when the next epoch would end past this (wall s)
     init: str | None = None  # checkpoint whose weights start the run (fine-tuning); None = random
+    # data independent of the process count: crops/flips from (epoch seed, image index) and the
+    # image order from DistributedSampler's permutation; DDP runs force it on
+    world_invariant_data: bool = False
 
     @property
     def infer_size(self) -> int:
@@ -97,16 +112,24 @@ class Trainer:
     """Fits one model on a training set, validating each epoch on ``val_samples``."""
 
     def __init__(self, config: TrainConfig, train_samples: list[D.Sample], val_samples: list[D.Sample],
-                 out_dir: str | Path, device: str | None = None, progress: bool = True):
+                 out_dir: str | Path, device: str | None = None, progress: bool = True,
+                 dist=None, sync_bn: bool = True):
         from perception import models
 
         if config.epochs < 1 or config.batch_size < 1 or not config.lr > 0:
             raise InputError("epochs and batch size must be >= 1 and lr > 0")
+        if dist is not None and not config.world_invariant_data:
+            from dataclasses import replace
+
+            config = replace(config, world_invariant_data=True)
+        self.dist = dist  # perception.segmentation.distributed.DistContext or None
+        self.is_main = dist is None or dist.is_main
         self.cfg = config
         self.out = Path(out_dir)
         self.out.mkdir(parents=True, exist_ok=True)
-        self.device = pick_device(device)
-        self.progress = progress
+        self.device = dist.device if dist is not None else pick_device(device)
+        self.progress = progress and self.is_main
+        self.on_step = None  # optional callback(trainer, batch_index, LossParts) after each step
         if self.device.type == "cpu" and config.threads:
             torch.set_num_threads(int(config.threads))
         seed_everything(config.seed)
@@ -114,6 +137,17 @@ class Trainer:
         if config.init:
             self._load_init(config.init)
         self.has_dynamic = models.set_temperature(self.model, config.temp_start) > 0
+        self.net = self.model  # what the training step calls (the DDP wrapper under DDP)
+        self.sync_bn_layers = 0
+        if dist is not None:
+            from torch.nn.parallel import DistributedDataParallel
+
+            from .distributed import sync_batchnorm
+
+            if sync_bn:
+                self.model, self.sync_bn_layers = sync_batchnorm(self.model, dist)
+            self.net = DistributedDataParallel(
+                self.model, device_ids=[self.device.index] if self.device.type == "cuda" else None)
         self.train_set = D.SaliencyDataset(train_samples, config.size, config.resize, train=True, seed=config.seed)
         self.val_samples = list(val_samples)
         self.loss = HybridLoss().to(self.device)
@@ -212,11 +246,32 @@ class Trainer:
 
         c = self.cfg
         self.model.train()
-        self.train_set.reseed(c.seed * 100003 + self.epoch)
-        gen = torch.Generator().manual_seed(c.seed * 100003 + self.epoch)
-        loader = DataLoader(self.train_set, batch_size=c.batch_size, shuffle=True, generator=gen,
-                            drop_last=len(self.train_set) > c.batch_size, num_workers=0,
-                            pin_memory=self.device.type == "cuda")
+        if c.world_invariant_data:
+            self.train_set.reseed_per_index(c.seed * 100003 + self.epoch)
+        else:
+            self.train_set.reseed(c.seed * 100003 + self.epoch)
+        if self.dist is None and not c.world_invariant_data:
+            gen = torch.Generator().manual_seed(c.seed * 100003 + self.epoch)
+            loader = DataLoader(self.train_set, batch_size=c.batch_size, shuffle=True, generator=gen,
+                                drop_last=len(self.train_set) > c.batch_size, num_workers=0,
+                                pin_memory=self.device.type == "cuda")
+        else:
+            from torch.utils.data.distributed import DistributedSampler
+
+            world, rank = (1, 0) if self.dist is None else (self.dist.world_size, self.dist.rank)
+            if self.dist is not None:
+                # random ops in the model (dropout) draw per rank and per epoch, so they differ
+                # between ranks and do not depend on the RNG state a resume restores
+                torch.manual_seed((c.seed * 100003 + self.epoch) * 1009 + rank)
+            # one permutation per epoch (seed + epoch) whatever the world size; rank r takes every
+            # world-th index of it, so global batch k (batch_size x world images) is batch k of
+            # a one-process run with batch_size x world
+            sampler = DistributedSampler(self.train_set, num_replicas=world, rank=rank,
+                                         shuffle=True, seed=c.seed * 100003, drop_last=False)
+            sampler.set_epoch(self.epoch)
+            loader = DataLoader(self.train_set, batch_size=c.batch_size, sampler=sampler,
+                                drop_last=len(sampler) > c.batch_size, num_workers=0,
+                                pin_memory=self.device.type == "cuda")
         lr = self.lr_at(self.epoch)
         for g in self.opt.param_groups:
             g["lr"] = lr
@@ -234,7 +289,7 @@ class Trainer:
                 set_temperature(self.model, temp)
             x, y = x.to(self.device, non_blocking=True), y.to(self.device, non_blocking=True)
             with torch.autocast(self.device.type, dtype=torch.float16, enabled=self.use_amp):
-                outs = self.model(x)
+                outs = self.net(x)
             parts = self.loss(outs, y)
             if not torch.isfinite(parts.total):
                 raise InputError(f"non-finite loss at epoch {self.epoch + 1}, batch {k}")
@@ -247,12 +302,18 @@ class Trainer:
             sums["ssim"] += parts.ssim
             sums["iou"] += parts.iou
             n += 1
+            if self.on_step is not None:
+                self.on_step(self, k, parts)
             if self.progress:
                 it.set_postfix(loss=f"{sums['loss'] / n:.3f}")
         if self.has_dynamic:
             temp = self.temperature_at(self.epoch + 1)
             set_temperature(self.model, temp)
         out = {k: v / max(n, 1) for k, v in sums.items()}
+        if self.dist is not None:  # every rank ran n steps: the mean over ranks is the global mean
+            from .distributed import all_mean
+
+            out = dict(zip(out, all_mean(list(out.values()), self.dist)))
         out.update(lr=lr, temperature=temp)
         return out
 
@@ -266,22 +327,36 @@ class Trainer:
             row = {"epoch": self.epoch + 1, **self.train_epoch()}
             self.epoch += 1
             scores = None
-            if self.val_samples:
+            if self.dist is not None:
+                row["world_size"] = self.dist.world_size
+                row["global_batch"] = self.cfg.batch_size * self.dist.world_size
+            if self.val_samples and self.is_main:
                 scores = evaluate_model(self.model, self.val_samples, self.cfg.infer_size, self.device, self.progress)
                 row["val"] = scores
             row["epoch_s"] = time.time() - t_ep
             row["wall_s"] = (self.history[-1]["wall_s"] if self.history else 0.0) + row["epoch_s"]
+            # stop when another epoch like this one would end past the limit
+            stop = bool(self.cfg.time_limit_s and time.time() - t0 + row["epoch_s"] > self.cfg.time_limit_s)
+            if self.dist is not None:  # rank 0's row and decision, so every rank holds one history
+                from .distributed import broadcast_object
+
+                row, stop = broadcast_object((row, stop), self.dist)
             self.history.append(row)
-            self.save(scores)
+            if self.is_main:
+                self.save(row.get("val"))
             if self.progress:
                 msg = f"epoch {self.epoch}: loss {row['loss']:.4f}"
                 if scores:
                     msg += f"  val maxF {scores['maxF']:.4f} MAE {scores['MAE']:.4f} S {scores['S']:.4f}"
                 print(msg, flush=True)
-            # stop when another epoch like this one would end past the limit
-            if self.cfg.time_limit_s and time.time() - t0 + row["epoch_s"] > self.cfg.time_limit_s:
+            if stop:
                 break
-        plot_history(self.history, self.out / "curves.png")
+        if self.is_main:
+            plot_history(self.history, self.out / "curves.png")
+        if self.dist is not None:  # the files are complete when any rank returns
+            from .distributed import barrier
+
+            barrier(self.dist)
         return self.history
 
 
@@ -349,3 +424,11 @@ def recalibrate_batchnorm(model, samples: list[D.Sample], size: int, batch_size:
             m.train(tr)
         model.train(was_training)
     return len(bns)
+
+
+if __name__ == "__main__":  # python -m perception.segmentation.train ARGS == sp-motion train ARGS
+    import sys
+
+    from sp_motion.cli import main
+
+    sys.exit(main(["train", *sys.argv[1:]]))
