@@ -156,3 +156,31 @@ def test_loss_matches_a_single_process_run_on_the_global_batch(ddp_run, tmp_path
     assert abs(nosync - single[0]) / single[0] > 100 * max(rel[0], 1e-7)
     print(f"DDP vs single-process loss per step, relative: {rel}; first step without SyncBN: "
           f"{abs(nosync - single[0]) / single[0]:.2e}")
+
+
+def test_torchrun_module_entry_point_trains_and_rank0_alone_reports(ddp_run, tmp_path):
+    """``torchrun --nproc-per-node 2 -m perception.segmentation.train ...`` (the README command)."""
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    scenes, _, _ = ddp_run
+    torchrun = shutil.which("torchrun", path=str(Path(sys.executable).parent))
+    assert torchrun, "torchrun beside the interpreter"
+    out = tmp_path / "run"
+    cmd = [torchrun, "--nnodes", "1", "--node-rank", "0", "--nproc-per-node", "2", "--master-addr", "127.0.0.1",
+           "--master-port", str(dist.free_port()), "-m", "perception.segmentation.train",
+           "--model", "specnet", "--width", "0.05", "--data", str(scenes), "--val-fraction", "0.25",
+           "--epochs", "1", "--size", "48", "--resize", "56", "--batch-size", "2", "--no-progress",
+           "--out", str(out)]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
+    assert res.returncode == 0, res.stderr[-2000:]
+    lines = res.stdout.strip().splitlines()
+    assert len([ln for ln in lines if ln.startswith("training ")]) == 1, res.stdout  # rank 0 only
+    assert "DDP 2 processes (gloo)" in lines[0] and "global batch 2 x 2 = 4" in lines[0]
+    report = json.loads(lines[-1])
+    assert report["epochs"] == 1 and report["last"]["n_images"] == 2
+    assert sorted(p.name for p in out.iterdir()) == ["best.pt", "curves.png", "history.json", "last.pt",
+                                                      "train_state.pt"]

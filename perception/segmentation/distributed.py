@@ -260,6 +260,6 @@ def spawn(fn: Callable, nprocs: int, *args, port: int | None = None) -> None:
         mp.spawn(_spawned, args=(fn, nprocs, port, args), nprocs=nprocs, join=True)
     except mp.ProcessRaisedException as exc:
         lines = [ln for ln in str(exc).strip().splitlines() if ln.strip()]
-        raise DistributedError(f"{lines[0].strip(' -:')}: {lines[-1]}" if lines else str(exc)) from None
+        raise DistributedError(f"DDP worker {exc.error_index} failed: {lines[-1] if lines else exc}") from None
     except mp.ProcessExitedException as exc:
         raise DistributedError(str(exc)) from None
