@@ -35,6 +35,7 @@ from pydantic import Field
 from ..config import ConfigModel, Fraction, NonNegative, Positive
 from ..errors import SpMotionError
 from ..grasp_policy import GraspPolicy
+from ..sequence import SequenceConfig
 from .model import CellModel, PhysicsConfig
 
 Engine = Literal["mujoco", "franky-sim"]
@@ -57,12 +58,14 @@ class TrialConfig(ConfigModel):
         Field(default_factory=lambda: [3, 6])  # inclusive range
     width: int = 640
     height: int = 480
-    region_inset: NonNegative = 0.03  # tubers are placed this far inside the pick region
+    region_inset: NonNegative = 0.05  # tubers are placed this far inside the pick region (they roll a little)
     # The Franka hand opens 80 mm: wider tubers cannot be taken by it at all (see the note in
     # the README); None samples the generator's full size range.
     max_tuber_width: Positive | None = 0.07
     physics: PhysicsConfig = Field(default_factory=PhysicsConfig)
     policy: GraspPolicy = Field(default_factory=GraspPolicy)
+    sequence: SequenceConfig = Field(default_factory=SequenceConfig)
+    detect_method: Literal["centroid", "nearest-contour", "auto"] = "centroid"  # perception.detect's method
     lift_success: Positive = 0.10
     disturb_distance: Positive = 0.03
     contact_force: Positive = 10.0
@@ -179,13 +182,13 @@ def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None,
     from perception.camera import Camera
 
     camera = Camera.from_dict(scene.camera)
-    result = perceive(scene.rgb, scene.depth_m, camera)
+    result = perceive(scene.rgb, scene.depth_m, camera, method=cfg.detect_method)
     det_to_gt = match_detections(result, scene.instance)
     cfg.policy.apply_to(result, float(cell.ground_z))
     timing["perception_s"] = time.perf_counter() - t1
     t2 = time.perf_counter()
     try:
-        seq = plan_sequence(robot, result, cell, depth=scene.depth_m, plan_config=plan_config)
+        seq = plan_sequence(robot, result, cell, config=cfg.sequence, depth=scene.depth_m, plan_config=plan_config)
     except SpMotionError as exc:  # the whole sequence failed: every detected tuber is no_plan
         planning_ms = (time.perf_counter() - t2) * 1e3
         outs = _classify(cfg, cm, cell, gt, rest, det_to_gt, None, [], None, set())
