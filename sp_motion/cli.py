@@ -19,6 +19,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "pick-all": ("sp_motion.commands.pick_all", "plan picking every tuber of an RGB-D frame into the crate"),
     "execute": ("sp_motion.commands.execute", "stream a plan to a Franka arm (libfranka)"),
     "trials": ("sp_motion.commands.trials", "closed-loop pick trials in physics, success by shape class"),
+    "sweep": ("sp_motion.commands.sweep", "physics trials over a grid of config values (Ray), best config"),
     "detect": ("perception.commands.detect", "detect grasps in an RGB-D image"),
     "scenes": ("perception.commands.scenes", "generate RGB-D scenes with ground truth"),
     "train": ("perception.commands.train", "train a saliency segmentation model"),
