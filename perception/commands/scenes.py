@@ -19,6 +19,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--labelme", action="store_true", help="also write Labelme JSON polygons (labelme/)")
     g.add_argument("--meshes", action="store_true", help="also write tuber OBJ meshes in the base frame (mesh/)")
     g.add_argument("--clean-depth", action="store_true", help="also write the noise-free depth (depth_clean/, mm)")
+    g.add_argument("--workers", type=int, default=1,
+                   help="render scenes as Ray tasks on a local Ray with this many CPUs (default 1: in-process)")
+    g.add_argument("--ray-address", default=None,
+                   help="render on an existing Ray cluster (host:port, ray://host:port or auto) instead")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -33,10 +37,19 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--start must be >= 0, got {args.start}")
     if not (32 <= args.width <= 4096 and 32 <= args.height <= 4096):
         raise InputError(f"--width/--height {args.width}x{args.height} out of range (32..4096)")
+    if args.workers < 1:
+        raise InputError(f"--workers must be >= 1, got {args.workers}")
+    if args.ray_address is not None:
+        if args.workers != 1:
+            raise InputError("--workers and --ray-address: give one (the cluster's CPUs run the tasks)")
+        from sp_motion.sim.trials import check_ray_address
+
+        check_ray_address(args.ray_address)
     from perception.scenes import generate_dataset
 
     stems = generate_dataset(args.out, args.n, seed=args.seed, width=args.width, height=args.height,
                              labelme=args.labelme, meshes=args.meshes, progress=not args.no_progress,
-                             start=args.start, clean_depth=args.clean_depth)
+                             start=args.start, clean_depth=args.clean_depth, workers=args.workers,
+                             ray_address=args.ray_address)
     print(f"wrote {len(stems)} scenes to {args.out}")
     return 0

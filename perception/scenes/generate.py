@@ -704,13 +704,21 @@ def _imwrite(path: Path, img: np.ndarray) -> None:
 def generate_dataset(out_dir: str | Path, n: int, seed: int = 0, width: int | None = None,
                      height: int | None = None, labelme: bool = False, meshes: bool = False,
                      progress: bool = True, config: SceneConfig | None = None, start: int = 0,
-                     clean_depth: bool = False) -> list[str]:
+                     clean_depth: bool = False, workers: int = 1, ray_address: str | None = None) -> list[str]:
     """Generate ``n`` scenes into ``out_dir`` (stems ``%05d`` of start..start+n-1); scene i uses
-    seed [seed, i], so a scene does not depend on n or on how a run is split. Returns the stems."""
+    seed [seed, i], so a scene does not depend on n or on how a run is split. Returns the stems.
+
+    ``workers > 1`` renders the scenes as Ray tasks on a local Ray with that many CPUs,
+    ``ray_address`` on an existing cluster: each task renders and encodes one scene (the same
+    :func:`write_scene`, into a temporary folder) and returns the files' bytes, which this
+    process writes, so the folder is byte-identical to the serial run's and the workers need
+    no shared file system."""
     if not isinstance(n, (int, np.integer)) or n < 1:
         raise InputError(f"n must be a positive integer, got {n!r}")
     if not isinstance(start, (int, np.integer)) or start < 0:
         raise InputError(f"start must be an integer >= 0, got {start!r}")
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise InputError(f"workers must be an integer >= 1, got {workers!r}")
     _rng(seed)  # validates the seed
     cfg = _config(config, width, height)
     out = Path(out_dir)
@@ -719,19 +727,39 @@ def generate_dataset(out_dir: str | Path, n: int, seed: int = 0, width: int | No
     except OSError as exc:  # a file in the way, no permission
         raise SceneError(f"cannot create the output folder '{out}': {exc.strerror or exc}") from exc
     stems = []
-    it = range(start, start + n)
+    bar = None
     if progress:
         from tqdm import tqdm
 
-        it = tqdm(it, desc="scenes", unit="scene")
+        bar = tqdm(total=n, desc="scenes", unit="scene")
     classes: dict[str, int] = {}
-    for i in it:
-        stem = f"{i:05d}"
-        scene = generate_scene((seed, i), config=cfg)
-        write_scene(scene, out, stem, labelme=labelme, meshes=meshes, clean_depth=clean_depth)
-        for t in scene.gt["tubers"]:
-            classes[t["shape_class"]] = classes.get(t["shape_class"], 0) + 1
-        stems.append(stem)
+    opts = dict(labelme=labelme, meshes=meshes, clean_depth=clean_depth)
+    try:
+        if workers == 1 and ray_address is None:
+            for i in range(start, start + n):
+                stem = f"{i:05d}"
+                scene = generate_scene((seed, i), config=cfg)
+                write_scene(scene, out, stem, **opts)
+                for t in scene.gt["tubers"]:
+                    classes[t["shape_class"]] = classes.get(t["shape_class"], 0) + 1
+                stems.append(stem)
+                if bar is not None:
+                    bar.update(1)
+        else:
+            for stem, files, shape_classes in _ray_scenes(range(start, start + n), seed, cfg, opts, workers,
+                                                          ray_address):
+                for rel, data in files.items():
+                    (out / rel).parent.mkdir(parents=True, exist_ok=True)
+                    atomic_write(out / rel, data)
+                for c in shape_classes:
+                    classes[c] = classes.get(c, 0) + 1
+                stems.append(stem)
+                if bar is not None:
+                    bar.update(1)
+            stems.sort()
+    finally:
+        if bar is not None:
+            bar.close()
     settings = {k: (dataclasses.asdict(v) if dataclasses.is_dataclass(v) else v) for k, v in cfg.__dict__.items()}
     index = {"generator": GENERATOR, "seed": seed, "n": n, "start": start, "width": cfg.width, "height": cfg.height,
              "labelme": labelme, "meshes": meshes, "clean_depth": clean_depth, "stems": stems,
@@ -740,6 +768,49 @@ def generate_dataset(out_dir: str | Path, n: int, seed: int = 0, width: int | No
     _merge_split_run(out, index)
     atomic_write(out / "index.json", json.dumps(index, indent=1) + "\n")
     return stems
+
+
+def scene_files(seed, i: int, cfg: SceneConfig, opts: dict) -> tuple[str, dict[str, bytes], list[str]]:
+    """Scene ``i`` of data set ``seed`` as the files :func:`write_scene` writes: (stem, relative
+    path -> bytes, shape classes of its tubers)."""
+    import tempfile
+
+    stem = f"{i:05d}"
+    scene = generate_scene((seed, i), config=cfg)
+    with tempfile.TemporaryDirectory(prefix="scene_") as tmp:
+        write_scene(scene, tmp, stem, **opts)
+        files = {p.relative_to(tmp).as_posix(): p.read_bytes() for p in sorted(Path(tmp).rglob("*")) if p.is_file()}
+    return stem, files, [t["shape_class"] for t in scene.gt["tubers"]]
+
+
+def _scene_task(seed, i, cfg, opts):
+    """:func:`scene_files` in a Ray worker, OpenCV single-threaded (workers share the CPUs)."""
+    cv2.setNumThreads(1)
+    return scene_files(seed, i, cfg, opts)
+
+
+def _ray_scenes(indices, seed, cfg, opts, workers, address):
+    """Yield :func:`scene_files` of every index as Ray tasks finish (any order)."""
+    from sp_motion.sim.trials import _ray_init
+
+    ray, owned = _ray_init(workers, address)
+    try:
+        task = ray.remote(num_cpus=1, max_retries=0)(_scene_task)
+        cfg_ref = ray.put(cfg)
+        pending = [task.remote(seed, i, cfg_ref, opts) for i in indices]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            for ref in done:
+                try:
+                    yield ray.get(ref)
+                except ray.exceptions.RayTaskError as exc:
+                    cause = getattr(exc, "cause", None)
+                    if isinstance(cause, BaseException):
+                        raise cause from None
+                    raise
+    finally:
+        if owned:
+            ray.shutdown()
 
 
 def _merge_split_run(out: Path, index: dict) -> None:

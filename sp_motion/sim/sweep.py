@@ -257,8 +257,9 @@ def _remember(cache: OrderedDict, key, value) -> None:
 def shared_scenes():
     """Within the block, :func:`run_trial` reuses the settled scene and the perception of a
     trial seed it ran before with the same scene settings (trial config less the policy and the
-    gripper force / speed, cell): the cell model comes back as a copy of its MuJoCo model and
-    data as they were after settling, the detections as a copy from before the grasp policy.
+    gripper force / speed, cell): the layout and the cell model come back as copies of what they
+    were after settling (MuJoCo model and data included), the detections as a copy from before
+    the grasp policy; the rendered scene itself is shared (read only).
     Not thread-safe (one trial at a time per process, as in a Ray worker)."""
     import mujoco  # noqa: F401  (the model / data copies below)
 
@@ -275,9 +276,12 @@ def shared_scenes():
             hit = (layout, cm, scene, copy.copy(cm.model), copy.copy(cm.data))
         _remember(_SCENES, key, hit)
         layout, cm, scene, model, data = hit
+        # a trial moves the bodies (MuJoCo data), sets actuator gains (model) and writes the
+        # poses back into the layout it renders again: each gets its own copies of those
         fresh = copy.copy(cm)
         fresh.model, fresh.data = copy.copy(model), copy.copy(data)
-        return layout, fresh, scene
+        fresh.layout, fresh.bodies = copy.deepcopy((layout, cm.bodies))
+        return fresh.layout, fresh, scene
 
     def perceive(rgb, depth, camera, *args, **kwargs):
         if args or any(not isinstance(v, (str, int, float, bool, type(None))) for v in kwargs.values()):
