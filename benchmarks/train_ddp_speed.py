@@ -79,10 +79,12 @@ def _ddp_worker(args, device: str, result_path: str) -> None:
     try:
         threads = args.threads or max(1, (os.cpu_count() or 1) // ctx.local_world_size)
         with tempfile.TemporaryDirectory() as out:
-            tr = Trainer(_config(args, threads), _samples(args, ctx.world_size), [], out, progress=False, dist=ctx)
+            tr = Trainer(_config(args, threads), _samples(args, ctx.world_size), [], out, progress=False, dist=ctx,
+                         sync_bn=not args.no_sync_bn)
             r = _time_epoch(tr, args)
         if ctx.is_main:
-            r.update(label=f"DDP {ctx.world_size} ({ctx.backend})", world=ctx.world_size,
+            bn = ", no SyncBN" if args.no_sync_bn else ""
+            r.update(label=f"DDP {ctx.world_size} ({ctx.backend}{bn})", world=ctx.world_size,
                      images=r["steps"] * args.batch_size * ctx.world_size, threads_per_process=threads,
                      sync_bn_layers=tr.sync_bn_layers)
             Path(result_path).write_text(json.dumps(r))
@@ -119,6 +121,7 @@ def main(argv=None) -> int:
     p.add_argument("--threads", type=int, default=None, help="threads per process (default cores / processes)")
     p.add_argument("--device", default=None, help="cpu / cuda (default: both, cuda when available)")
     p.add_argument("--data", default=None, help="scenes folder (default: 8 generated 320x240 scenes)")
+    p.add_argument("--no-sync-bn", action="store_true", help="per-process BatchNorm (cost of the synchronisation)")
     p.add_argument("--repeats", type=int, default=2, help="interleaved repeats; the best is reported")
     p.add_argument("--json", default=None, help="also write the rows here")
     args = p.parse_args(argv)
@@ -148,11 +151,11 @@ def main(argv=None) -> int:
                 tries[i + 1].append(_ddp(args, device, n))
         runs = [min(t, key=lambda r: r["seconds"] / r["images"]) for t in tries]
         base = runs[0]["images"] / runs[0]["seconds"]
-        print(f"\n{device}:\n{'config':<18}{'procs':>6}{'global batch':>14}{'step s':>9}{'images/s':>10}{'x plain':>9}")
+        print(f"\n{device}:\n{'config':<28}{'procs':>6}{'global batch':>14}{'step s':>9}{'images/s':>10}{'x plain':>9}")
         for r in runs:
             ips = r["images"] / r["seconds"]
             r.update(device=device, images_per_s=ips, speedup=ips / base)
-            print(f"{r['label']:<18}{r['world']:>6}{args.batch_size * r['world']:>14}{r['median_step_s']:>9.3f}"
+            print(f"{r['label']:<28}{r['world']:>6}{args.batch_size * r['world']:>14}{r['median_step_s']:>9.3f}"
                   f"{ips:>10.1f}{ips / base:>9.2f}")
         rows += runs
     if "cuda" not in devices:
