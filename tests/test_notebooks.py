@@ -41,6 +41,6 @@ def test_notebook_runs_top_to_bottom(path, tmp_path, monkeypatch):
     assert f"python: {sys.executable}" in first or f"python: {os.path.realpath(sys.executable)}" in first
     written = {p.name for p in tmp_path.iterdir()}
     expected = {"01_pick_from_image": {"01_pick.html", "01_positions.png"},
-                "02_tune_approach_pose": {"tuned_plan_config.yaml"},
+                "02_tune_approach_pose": {"tuned_plan_config.yaml", "02_sweep"},
                 "03_pick_sequence": {"03_pick_sequence.html"}}[path.stem]
     assert expected <= written, f"{path.name} wrote {sorted(written)}"
