@@ -104,6 +104,7 @@ class PickRecord:
     transfers: dict[str, str] = field(default_factory=dict)
     timing_ms: dict[str, float] = field(default_factory=dict)
     retry: bool = True  # whether a later try could succeed (not for a tuber wider than the gripper)
+    crate_body: Any = None  # CrateBody: where the planner expects it in the crate (picked ones)
 
     @property
     def planning_ms(self) -> float:
@@ -112,6 +113,17 @@ class PickRecord:
     @property
     def motion_s(self) -> float:
         return float(self.t_end - self.t_start)
+
+
+@dataclass(frozen=True)
+class CrateBody:
+    """A tuber in the crate as the planner models it where it landed: collision geometry and
+    world pose, and its points (world, m) with their radius for the stacking rule."""
+
+    geometry: Any
+    pose: pin.SE3
+    points: np.ndarray
+    radius: float
 
 
 @dataclass(kw_only=True)
@@ -132,6 +144,9 @@ class SequencePlan:
     obstacles: list[Any]
     timing_ms: dict[str, float]
     validation: Any = None
+    # What is in the crate at the end (earlier sequences' tubers included): pass it as
+    # ``plan(..., crate=...)`` to plan the next sequence into the same crate.
+    crate: list[CrateBody] = field(default_factory=list)
 
     @property
     def duration(self) -> float:
@@ -216,6 +231,7 @@ class SequencePlanner:
         self._transfers: dict[str, str] = {}
         self._ompl_ms = 0.0
         self._placed: list[tuple[np.ndarray, float]] = []  # tubers in the crate: (points, radius)
+        self._crate_bodies: list[CrateBody] = []
 
     # --- pieces ----------------------------------------------------------------------------
     def _transfer_waypoints(self, checker, q0, q1, what: str, fingers_in_soil: bool = False) -> np.ndarray:
@@ -350,13 +366,16 @@ class SequencePlanner:
         raise PlanningError(f"no place at drop point {k}: {last}" if last else f"no place at drop point {k}")
 
     # --- main --------------------------------------------------------------------------------
-    def plan(self, detections, q_start=None, *, obstacles=None, depth=None) -> SequencePlan:
+    def plan(self, detections, q_start=None, *, obstacles=None, depth=None, crate=()) -> SequencePlan:
         """Plan the sequence for ``detections`` (a :class:`perception.detect.DetectionResult` or
         a list of detections with base-frame points).
 
         ``obstacles``: the bodies around (a list of :class:`perception.obstacles.Obstacle`, each
         tuber's ``detection_index`` set); None builds them from the detections and, given the
         aligned ``depth`` image, the clutter seen in it (:func:`perception.obstacles.scene_obstacles`).
+        ``crate``: tubers already in the crate (an earlier plan's ``SequencePlan.crate``, e.g. when
+        the bed is looked at and planned again after every pick): obstacles for every link and the
+        carried tuber, and supports for the stacking rule.
         """
         t_all = time.perf_counter()
         robot, cfg = self.robot, self.config
@@ -371,6 +390,11 @@ class SequencePlanner:
         q0 = validate_start(robot, self.q_home if q_start is None else q_start)
         self._setup_scene(tubers, others)
         self._placed = []
+        self._crate_bodies = list(crate)
+        with self.checker.batch():
+            for j, cb in enumerate(self._crate_bodies):
+                self.checker.add_object(f"crate_content:{j}", cb.geometry, cb.pose, margin=0.0)
+                self._placed.append((cb.points, cb.radius))
         self._ompl_ms = 0.0  # this sequence's own (the planner is reused)
         self.picker.check_start(q0)
 
@@ -426,7 +450,8 @@ class SequencePlanner:
                   "total": (time.perf_counter() - t_all) * 1e3}
         return SequencePlan(robot=robot, cell=self.cell, config=cfg, plan_config=self.plan_config, q_start=q0,
                             trajectory=traj, segment_picks=owners, gripper=events, picks=records,
-                            obstacles=list(obstacles), timing_ms=timing, validation=report)
+                            obstacles=list(obstacles), timing_ms=timing, validation=report,
+                            crate=list(self._crate_bodies))
 
     def _obstacles(self, result, depth) -> list:
         from perception.obstacles import scene_obstacles
@@ -576,6 +601,8 @@ class SequencePlanner:
                 if contacts:
                     raise PlanningError(f"the retreat from the release ends in collision: {contacts[0]}")
                 self._placed.append((pts - np.array([0.0, 0.0, max(fall, 0.0)]), r))
+                rec.crate_body = CrateBody(geom, landed, self._placed[-1][0], r)
+                self._crate_bodies.append(rec.crate_body)
         except SpMotionError as exc:
             with checker.batch():
                 checker.detach(name)
@@ -643,8 +670,8 @@ def _duration(pieces) -> float:
 
 def plan_sequence(robot: Robot | str, detections, cell: WorkCell | str, q_start=None,
                   config: SequenceConfig | None = None, *, plan_config: PlanConfig | None = None,
-                  obstacles=None, depth=None) -> SequencePlan:
+                  obstacles=None, depth=None, crate=()) -> SequencePlan:
     """Plan picking every detected tuber and placing it in the cell's crate (see the module
     docstring and :meth:`SequencePlanner.plan`)."""
     return SequencePlanner(robot, cell, config, plan_config).plan(detections, q_start, obstacles=obstacles,
-                                                                  depth=depth)
+                                                                  depth=depth, crate=crate)

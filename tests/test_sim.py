@@ -90,3 +90,11 @@ def test_tuber_removed_after_render_is_missed():
     by_id = {t.id: t for t in r.tubers}
     assert by_id[1].status == "failed" and by_id[1].reason == "missed"
     assert by_id[2].status == "placed"
+
+
+def test_closed_loop_replans_after_each_pick():
+    """replan='each_pick': the camera looks again after the first pick and the second tuber is
+    planned from where the arm is, into the crate as the planner left it; both end in the crate."""
+    r = run_trial(SEED, TrialConfig(**CFG, replan="each_pick"))
+    assert [t.status for t in r.tubers] == ["placed", "placed"], [(t.status, t.reason, t.events) for t in r.tubers]
+    assert r.cycle_time_s > 0

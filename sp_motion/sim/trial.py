@@ -54,6 +54,12 @@ class TrialConfig(ConfigModel):
     robot: str = "fr3"
     cell: str = "fr3_bed"
     engine: Engine = "mujoco"
+    # "once": one image, one plan for the bed. "each_pick": after every pick the camera looks
+    # again and the rest is planned again from where the arm is, into the crate as the planner
+    # left it (SequencePlan.crate). On trial seeds 0-13 "once" placed 33 of 66 visible tubers and
+    # "each_pick" 27 (the planner's stacking model fills the crate sooner when it plans one tuber
+    # at a time), so "once" is the default.
+    replan: Literal["each_pick", "once"] = "once"
     n_tubers: Annotated[list[Annotated[int, Field(ge=1, le=20)]], Field(min_length=2, max_length=2)] = \
         Field(default_factory=lambda: [3, 6])  # inclusive range
     width: int = 640
@@ -160,6 +166,8 @@ def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None,
               keep_artifacts: bool = False) -> TrialResult:
     """Run trial ``seed`` (see the module docstring). ``remove_after_render``: tuber ids taken
     out of the physics after the camera saw them (perception plans for a tuber that is gone)."""
+    from perception.scenes.generate import render_layout
+
     from ..cell import load_cell
     from ..pipeline import perceive
     from ..robot import load_robot
@@ -191,7 +199,7 @@ def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None,
         seq = plan_sequence(robot, result, cell, config=cfg.sequence, depth=scene.depth_m, plan_config=plan_config)
     except SpMotionError as exc:  # the whole sequence failed: every detected tuber is no_plan
         planning_ms = (time.perf_counter() - t2) * 1e3
-        outs = _classify(cfg, cm, cell, gt, rest, det_to_gt, None, [], None, set())
+        outs = _classify(cfg, cm, cell, gt, rest, set(det_to_gt.values()), [], None, set())
         for o in outs:
             if o.reason == "no_plan":
                 o.events = [f"sequence planning failed: {type(exc).__name__}: {exc}"]
@@ -199,11 +207,94 @@ def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None,
     planning_ms = (time.perf_counter() - t2) * 1e3
     timing["planning_s"] = planning_ms / 1e3
 
-    # Which loose body each executed pick is for, and when.
     body_index = {b.tuber_id: k for k, b in enumerate(cm.bodies) if b.kind == "tuber"}
-    windows = []  # (pick record, gt id, body index, t_close, t_lift_end, t_release)
+    windows = _windows(seq, det_to_gt, body_index)
+    t3 = time.perf_counter()
+    if cfg.engine == "franky-sim":
+        from . import franky
+
+        tr = franky.execute(cm, seq)
+        timing["execution_s"] = time.perf_counter() - t3
+        outcomes = franky.classify(cfg, cm, cell, gt, rest, det_to_gt, [(w.rec, w.gid) for w in windows], tr,
+                                   set(map(int, remove_after_render)))
+        res = TrialResult(int(seed), cfg.engine, outcomes, float(seq.trajectory.duration), planning_ms, timing)
+        if keep_artifacts:
+            res.artifacts = TrialArtifacts(layout, scene, result, seq, tr, cm, det_to_gt)
+        return res
+    engine = PhysicsEngine(cm, contact_force=cfg.contact_force)
+    cm.reset_robot(seq.q_start, width=0.08)
+    detected = set(det_to_gt.values())
+    if cfg.replan == "once":
+        ex = _execute(engine, seq, windows, cfg, 0.0, None)
+        cycle = float(seq.trajectory.duration)
+    else:
+        # Closed loop: execute the first pick, look again, plan again from where the arm is.
+        pieces, windows, t_off, attempts, crate = [], [], 0.0, {}, []
+        q_cur, seq_k, res_k, map_k = seq.q_start, seq, result, det_to_gt
+        for _ in range(2 * len(cm.tubers()) + 1):
+            w = next((w for w in _windows(seq_k, map_k, body_index)), None)
+            if w is None:
+                break
+            attempts[w.gid] = attempts.get(w.gid, 0) + 1
+            shifted = _windows(seq_k, map_k, body_index, t_off)[:1]
+            pieces.append(_execute(engine, seq_k, shifted, cfg, t_off, w.rec.t_end))
+            windows += shifted
+            t_off += w.rec.t_end
+            if w.rec.crate_body is not None:  # the planner's model of the crate, as a cell keeps it
+                crate.append(w.rec.crate_body)
+            q_cur = seq_k.trajectory.sample(np.array([w.rec.t_end]))[0][0]
+            cm.write_back()
+            scene_k = render_layout(layout)  # the camera looks again
+            tp = time.perf_counter()
+            res_k = perceive(scene_k.rgb, scene_k.depth_m, camera, method=cfg.detect_method)
+            map_k = match_detections(res_k, scene_k.instance)
+            timing["perception_s"] += time.perf_counter() - tp
+            detected |= set(map_k.values())
+            # A tuber tried twice is left (the sequence skips it: no detection to plan for); what the
+            # camera sees in the crate is the crate's content, which the planner models already.
+            res_k.detections = [d for i, d in enumerate(res_k.detections) if attempts.get(map_k.get(i), 0) < 2
+                                and not in_crate(cell, d.point_base, slack=0.03)]
+            map_k = match_detections(res_k, scene_k.instance)
+            cfg.policy.apply_to(res_k, float(cell.ground_z))
+            tq = time.perf_counter()
+            try:
+                seq_k = plan_sequence(robot, res_k, cell, q_start=q_cur, config=cfg.sequence,
+                                      depth=scene_k.depth_m, plan_config=plan_config, crate=crate)
+            except SpMotionError:
+                break
+            finally:
+                planning_ms += (time.perf_counter() - tq) * 1e3
+        ex = _concat(pieces) if pieces else None
+        cycle = t_off
+    timing["execution_s"] = time.perf_counter() - t3  # closed loop: includes the re-perception and re-planning
+    timing["planning_s"] = planning_ms / 1e3
+    outcomes = _classify(cfg, cm, cell, gt, rest, detected, windows, ex, set(map(int, remove_after_render)))
+    res = TrialResult(int(seed), cfg.engine, outcomes, cycle, planning_ms, timing)
+    if keep_artifacts:
+        res.artifacts = TrialArtifacts(layout, scene, result, seq, ex, cm, det_to_gt)
+    return res
+
+
+@dataclass
+class _Window:
+    """One executed pick, absolute times (s)."""
+
+    rec: Any
+    gid: int
+    k: int  # loose-body index of the tuber it is for (-1: none)
+    t_start: float
+    t_end: float
+    t_close: float
+    t_lift_start: float
+    t_lift: float
+    t_release: float
+
+
+def _windows(seq, det_to_gt, body_index, t_off: float = 0.0) -> list[_Window]:
+    """The picked records of ``seq`` as windows (their times shifted by ``t_off``)."""
     closes = [e for e in seq.gripper if e.action == "close"]
     opens = [e for e in seq.gripper if e.action == "open"]
+    out = []
     for rec in seq.picks:
         if rec.status != "picked":
             continue
@@ -212,49 +303,40 @@ def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None,
         t_close = next((e.t for e in closes if rec.t_start - 1e-9 <= e.t <= rec.t_end + 1e-9), seg["grasp"].t_start)
         t_lift = seg["lift"].t_end
         t_rel = next((e.t for e in opens if e.t > t_lift), rec.t_end)
-        windows.append((rec, gid, body_index.get(gid, -1), t_close, t_lift, t_rel))
+        out.append(_Window(rec, gid, body_index.get(gid, -1), rec.t_start + t_off, rec.t_end + t_off,
+                           t_close + t_off, seg["lift"].t_start + t_off, t_lift + t_off, t_rel + t_off))
+    return out
 
-    def active(t):
-        for rec, _gid, k, *_ in windows:
-            if rec.t_start - 1e-9 <= t <= rec.t_end + 1e-9:
-                return rec, k
-        return None, -1
 
+def _execute(engine, seq, windows, cfg, t_off: float, t_end: float | None):
+    """Run ``seq`` (up to its time ``t_end``; None: all, then a short hold) from plan time 0 at
+    absolute time ``t_off``; the fingers may touch a window's tuber during it, and the tuber
+    carried from 0.3 s into its lift to its release is checked against everything else."""
     def allowed(t):
-        return active(t)[1]
+        return next((w.k for w in windows if w.t_start - 1e-9 <= t <= w.t_end + 1e-9), -1)
 
     def carried(t):
-        for rec, _gid, k, _tc, _t_lift, t_rel in windows:
-            seg = {s.name: s for s in rec.segments}
-            if seg["lift"].t_start + 0.3 <= t <= t_rel:
-                return k
-        return -1
+        return next((w.k for w in windows if w.t_lift_start + 0.3 <= t <= w.t_release), -1)
 
-    t3 = time.perf_counter()
-    if cfg.engine == "franky-sim":
-        from . import franky
+    t, q, qd, qdd = seq.trajectory.sample_uniform(engine.cm.model.opt.timestep)
+    events = list(seq.gripper)
+    if t_end is not None:
+        n = int(np.searchsorted(t, t_end + 1e-9))
+        t, q, qd, qdd = t[:n], q[:n], qd[:n], qdd[:n]
+        events = [e for e in events if e.t <= t_end + 1e-9]
+    ev = [_Close(e.t + t_off, e.action, e.width, e.force)
+          for e in _with_forces(events, windows, cfg.physics.gripper_force)]
+    return engine.run(t + t_off, q, qd, qdd, ev, allowed=allowed, carried=carried,
+                      hold_end=0.3 if t_end is None else 0.0)
 
-        tr = franky.execute(cm, seq)
-        timing["execution_s"] = time.perf_counter() - t3
-        outcomes = franky.classify(cfg, cm, cell, gt, rest, det_to_gt, windows, tr,
-                                   set(map(int, remove_after_render)))
-        res = TrialResult(int(seed), cfg.engine, outcomes, float(seq.trajectory.duration), planning_ms, timing)
-        if keep_artifacts:
-            res.artifacts = TrialArtifacts(layout, scene, result, seq, tr, cm, det_to_gt)
-        return res
-    engine = PhysicsEngine(cm, contact_force=cfg.contact_force)
-    traj = seq.trajectory
-    t, q, qd, qdd = traj.sample_uniform(cm.model.opt.timestep)
-    cm.reset_robot(q[0], width=0.08)
-    ex = engine.run(t, q, qd, qdd, _with_forces(seq.gripper, windows, cfg.physics.gripper_force),
-                    allowed=allowed, carried=carried)
-    timing["execution_s"] = time.perf_counter() - t3
 
-    outcomes = _classify(cfg, cm, cell, gt, rest, det_to_gt, seq, windows, ex, set(map(int, remove_after_render)))
-    res = TrialResult(int(seed), cfg.engine, outcomes, float(traj.duration), planning_ms, timing)
-    if keep_artifacts:
-        res.artifacts = TrialArtifacts(layout, scene, result, seq, ex, cm, det_to_gt)
-    return res
+def _concat(pieces):
+    from .engine import Execution
+
+    return Execution(np.concatenate([p.t for p in pieces]), np.concatenate([p.positions for p in pieces]),
+                     np.concatenate([p.width for p in pieces]), np.concatenate([p.held for p in pieces]),
+                     [e for p in pieces for e in p.events], max(p.tracking_error_max for p in pieces),
+                     sum(p.sim_time for p in pieces), sum(p.wall_time for p in pieces))
 
 
 @dataclass
@@ -271,26 +353,27 @@ def _with_forces(events, windows, default_force: float):
     for e in events:
         force = None
         if e.action == "close":
-            for rec, *_ in windows:
+            for w in windows:
+                rec = w.rec
                 if rec.t_start - 1e-9 <= e.t <= rec.t_end + 1e-9 and rec.grasp is not None:
                     force = rec.grasp.meta.get("grasp_force")
         out.append(_Close(e.t, e.action, e.width, default_force if force is None else force))
     return out
 
 
-def in_crate(cell, p: np.ndarray) -> bool:
-    """Whether a point (base frame) lies inside the crate's inner volume."""
+def in_crate(cell, p: np.ndarray, slack: float = 0.0) -> bool:
+    """Whether a point (base frame) lies inside the crate's inner volume (grown by ``slack``, m)."""
     M = cell.crate_pose()
     local = M.rotation.T @ (np.asarray(p) - M.translation)
     sx, sy, h = cell.crate.inner_size
-    return bool(abs(local[0]) <= sx / 2 and abs(local[1]) <= sy / 2 and -0.005 <= local[2] <= h)
+    return bool(abs(local[0]) <= sx / 2 + slack and abs(local[1]) <= sy / 2 + slack
+                and -0.005 - slack <= local[2] <= h + slack)
 
 
-def _classify(cfg, cm, cell, gt, rest, det_to_gt, seq, windows, ex, removed) -> list[TuberOutcome]:
-    gt_to_det = {}
-    for i, g in det_to_gt.items():
-        gt_to_det.setdefault(g, i)
-    win_of = {w[1]: w for w in windows}
+def _classify(cfg, cm, cell, gt, rest, detected, windows, ex, removed) -> list[TuberOutcome]:
+    """Per-tuber outcomes; ``detected``: ground-truth ids some accepted detection covered;
+    ``windows``: the executed picks (a tuber may have several: it is picked if one succeeded,
+    and a collision in any of them makes it a ``collision``)."""
     outs = []
     for b_index, b in enumerate(cm.bodies):
         if b.kind != "tuber":
@@ -301,38 +384,41 @@ def _classify(cfg, cm, cell, gt, rest, det_to_gt, seq, windows, ex, removed) -> 
         traj = ex.positions[:, b_index] if ex is not None else np.array([z0])
         final = traj[-1]
         visible = bool(g["visible_px"] > 0 and g["visible_fraction"] >= cfg.visible_fraction)
-        lift = float(np.max(traj[:, 2]) - z0[2]) if tid not in removed else 0.0
-        crate = bool(tid not in removed and in_crate(cell, final))
+        gone = tid in removed
+        lift = float(np.max(traj[:, 2]) - z0[2]) if not gone else 0.0
+        crate = bool(not gone and in_crate(cell, final))
+        mine = [w for w in windows if w.gid == tid]
         status, reason, events = "failed", "", []
-        if tid not in gt_to_det:
+        if tid not in detected:
             reason = "not_detected"
-        elif tid not in win_of:
+        elif not mine:
             reason = "no_plan"
         else:
-            rec, _gid, k, t_close, t_lift, t_rel = win_of[tid]
-            i_close, i_lift = ex.index(t_close), ex.index(t_lift)
-            i_start = ex.index(rec.t_start)
-            events = [f"{e.t:.3f}s {e.a}-{e.b} {e.force:.0f}N" for e in ex.events
-                      if rec.t_start <= e.t <= rec.t_end]
-            lifted = float(traj[i_lift, 2] - z0[2]) if tid not in removed else 0.0
-            held_end = ex.held[i_lift] == b_index
-            held_any = np.any(ex.held[i_close:i_lift + 1] == b_index)
-            other = ex.held[i_lift]
-            moved_before = float(np.linalg.norm(traj[i_start, :2] - z0[:2])) if tid not in removed else 0.0
+            results = []
+            for w in mine:
+                i_close, i_lift, i_start = ex.index(w.t_close), ex.index(w.t_lift), ex.index(w.t_start)
+                events += [f"{e.t:.3f}s {e.a}-{e.b} {e.force:.0f}N" for e in ex.events if w.t_start <= e.t <= w.t_end]
+                lifted = float(traj[i_lift, 2] - traj[i_close, 2]) if not gone else 0.0
+                held_end = ex.held[i_lift] == b_index
+                other = ex.held[i_lift]
+                if held_end and lifted >= cfg.lift_success:
+                    results.append("ok")
+                elif float(np.linalg.norm(traj[i_start, :2] - z0[:2])) > cfg.disturb_distance and not gone:
+                    results.append("disturbed_other")
+                elif other >= 0 and other != b_index:
+                    results.append("wrong_tuber")
+                elif np.any(ex.held[i_close:i_lift + 1] == b_index):
+                    results.append("slipped")
+                else:
+                    results.append("missed")
             if events:
                 reason = "collision"
-            elif held_end and lifted >= cfg.lift_success:
+            elif "ok" in results:
                 status = "placed" if crate else "picked"
                 reason = "" if crate else "dropped"
-            elif moved_before > cfg.disturb_distance:
-                reason = "disturbed_other"
-            elif other >= 0 and other != b_index:
-                reason = "wrong_tuber"
-            elif held_any:
-                reason = "slipped"
             else:
-                reason = "missed"
+                reason = results[-1]
         outs.append(TuberOutcome(int(tid), g.get("shape_class") or "unclassified", visible, status, reason,
                                  round(lift, 6), [round(float(x), 6) for x in z0],
-                                 [round(float(x), 6) for x in final], crate, gt_to_det.get(tid), events))
+                                 [round(float(x), 6) for x in final], crate, None, events))
     return outs
