@@ -284,8 +284,9 @@ def shared_scenes():
         return fresh.layout, fresh, scene
 
     def perceive(rgb, depth, camera, *args, **kwargs):
-        if args or any(not isinstance(v, (str, int, float, bool, type(None))) for v in kwargs.values()):
-            return perceive0(rgb, depth, camera, *args, **kwargs)
+        if (args or any(not isinstance(v, (str, int, float, bool, type(None))) for v in kwargs.values())
+                or not any(hit[2].rgb is rgb for hit in _SCENES.values())):
+            return perceive0(rgb, depth, camera, *args, **kwargs)  # not the first image of a kept scene
         key = (id(rgb), tuple(sorted(kwargs.items())))
         hit = _PERCEIVED.get(key)
         if hit is None or hit[0] is not rgb:
