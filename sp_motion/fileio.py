@@ -60,6 +60,24 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
         raise
 
 
+def check_output_folder(out_dir: str | os.PathLike, names, flag: str, what: str, *,
+                        subfolder: str | None = None, subfolder_what: str = "") -> Path:
+    """Refuse, before anything runs, a folder that cannot take the files ``names`` (``what`` in
+    the message, e.g. "the trial files"), nor its ``subfolder`` (``subfolder_what``)."""
+    from .errors import OutputError
+
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"{flag} {out} is a file; give a folder for {what}")
+    for name in names:
+        check_output_path(out / name, flag, create_parents=True)
+    if subfolder is not None:
+        sub = out / subfolder
+        if sub.exists() and not sub.is_dir():
+            raise OutputError(f"{sub} is a file; {subfolder_what} go in that folder ({flag})")
+    return out
+
+
 def check_output_path(path: str | os.PathLike, flag: str | None = None, *,
                       create_parents: bool = False) -> Path:
     """Refuse, before anything is computed or written, an output path that cannot be written:

@@ -46,7 +46,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..errors import InputError, OutputError
+from ..errors import InputError
 
 SCHEMA = "sp_motion.sweep/1"
 POINT_SCHEMA = "sp_motion.sweep_point/1"
@@ -353,17 +353,10 @@ def _sweep_task(seed, trial_cfg, plan_cfg, cell_doc):
 # --- the folder --------------------------------------------------------------------------
 def check_out_dir(out_dir, flag: str = "--out") -> Path:
     """Refuse, before any trial runs, a folder that cannot take the sweep files."""
-    from ..fileio import check_output_path
+    from ..fileio import check_output_folder
 
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise OutputError(f"{flag} {out} is a file; give a folder for the sweep files")
-    for name in OUTPUTS:
-        check_output_path(out / name, flag, create_parents=True)
-    pts = out / "points"
-    if pts.exists() and not pts.is_dir():
-        raise OutputError(f"{pts} is a file; the per-point results go in that folder ({flag})")
-    return out
+    return check_output_folder(out_dir, OUTPUTS, flag, "the sweep files", subfolder="points",
+                               subfolder_what="the per-point results")
 
 
 def _partial_dir(out: Path, p: Point) -> Path:

@@ -402,18 +402,10 @@ def success_figure_png(summary: dict[str, Any]) -> bytes:
 
 def check_out_dir(out_dir, flag: str = "--out") -> Path:
     """Refuse, before any trial runs, an output folder that cannot take the files."""
-    from ..errors import OutputError
-    from ..fileio import check_output_path
+    from ..fileio import check_output_folder
 
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise OutputError(f"{flag} {out} is a file; give a folder for the trial files")
-    for name in OUTPUTS:
-        check_output_path(out / name, flag, create_parents=True)
-    fail = out / "failures"
-    if fail.exists() and not fail.is_dir():
-        raise OutputError(f"{fail} is a file; the failure replays go in that folder ({flag})")
-    return out
+    return check_output_folder(out_dir, OUTPUTS, flag, "the trial files", subfolder="failures",
+                               subfolder_what="the failure replays")
 
 
 def write_trials(out_dir, results: list[TrialResult], summary: dict[str, Any] | None = None, *,
