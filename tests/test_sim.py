@@ -98,3 +98,18 @@ def test_closed_loop_replans_after_each_pick():
     r = run_trial(SEED, TrialConfig(**CFG, replan="each_pick"))
     assert [t.status for t in r.tubers] == ["placed", "placed"], [(t.status, t.reason, t.events) for t in r.tubers]
     assert r.cycle_time_s > 0
+
+
+@pytest.mark.slow
+@pytest.mark.sim
+def test_franky_sim_engine_agrees_with_mujoco():
+    """The same settled scene and plan, streamed over libfranka's protocol to franky-sim: both
+    tubers end in the crate, as in the MuJoCo engine, within 3 cm of where the MuJoCo engine
+    left them."""
+    mj = run_trial(SEED, TrialConfig(**CFG, replan="once"))
+    fs = run_trial(SEED, TrialConfig(**CFG, engine="franky-sim"), keep_artifacts=True)
+    assert [t.status for t in fs.tubers] == [t.status for t in mj.tubers] == ["placed", "placed"]
+    assert fs.artifacts.execution.report.ok
+    for a, b in zip(mj.tubers, fs.tubers):
+        assert a.id == b.id and b.lift_height_m >= 0.10
+        assert np.linalg.norm(np.subtract(a.final_position[:2], b.final_position[:2])) < 0.03

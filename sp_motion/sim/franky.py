@@ -65,6 +65,7 @@ def scene_document(cm, q_start, trace_path) -> dict:
                                       encoding="unicode"))
             ET.SubElement(body, "geom", type="mesh", mesh=mesh_name, pos=_f(m.geom_pos[g]), quat=_f(m.geom_quat[g]),
                           condim=str(int(m.geom_condim[g])), friction=_f(m.geom_friction[g]), density="0",
+                          solref=_f(m.geom_solref[g]),
                           rgba="0.7 0.35 0.2 1")
         bodies.append(ET.tostring(body, encoding="unicode"))
         names.append(b.name)

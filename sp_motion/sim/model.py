@@ -77,6 +77,10 @@ class PhysicsConfig(ConfigModel):
     torsional_friction: NonNegative = 0.004  # m (torque per unit normal force)
     rolling_friction: NonNegative = 0.0005  # m
     friction_scale: Positive = 1.0
+    # Contact time constant of the loose bodies (s; MuJoCo's solref[0], default 0.02). Stiffer
+    # than the default: with 0.02 a finger driven by the arm's servos sank centimetres into a
+    # tuber it landed on and stayed stuck inside it. Must be >= 2 timesteps.
+    contact_timeconst: Positive = 0.004
     settle_time: Positive = 2.0  # s, at most
     settle_speed: Positive = 0.003  # m/s: settled when every loose body is slower
     gripper_force: NonNegative = 70.0  # N per finger (the hand's continuous grasp force)
@@ -236,6 +240,7 @@ class CellModel:
             pm.uservert = pts.astype(np.float64).ravel().tolist()
             body.add_geom(name=f"{name}_p{k}", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{name}_p{k}",
                           density=0.0, condim=6, friction=self._friction(c.tuber_friction), group=3,
+                          solref=[c.contact_timeconst, 1.0],
                           rgba=[0.8, 0.4, 0.3, 0.5])
         self.bodies.append(LooseBody(name, "tuber", tb, tuber_id=int(tb.id)))
 
@@ -247,6 +252,7 @@ class CellModel:
         pm.uservert = np.asarray(it.vertices, np.float64).ravel().tolist()
         dens = c.stone_density if it.kind == "stone" else c.clod_density
         body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name, density=dens, condim=6,
+                      solref=[c.contact_timeconst, 1.0],
                       friction=self._friction(c.tuber_friction), rgba=list(it.rgba))
         self.bodies.append(LooseBody(name, it.kind, it))
 

@@ -13,7 +13,8 @@ Outcomes (``TuberOutcome.status`` / ``reason``):
   lift, but not in the crate at the end (reason ``dropped``).
 - ``failed`` with one reason: ``not_detected`` (no accepted detection covers it), ``no_plan``
   (detected, the sequence skipped it), ``collision`` (during its pick the robot, or the tuber
-  carried, pressed on something it was not allowed to touch with more than ``contact_force``),
+  carried, pressed on something it was not allowed to touch with more than ``contact_force``;
+  the fingers may touch their own tuber throughout its pick),
   ``wrong_tuber`` (the fingers lifted another body), ``missed`` (the fingers closed on nothing),
   ``slipped`` (held after closing, lost before the end of the lift), ``disturbed_other`` (an
   earlier pick moved it more than ``disturb_distance`` before its own grasp, and its grasp
@@ -310,9 +311,9 @@ def _windows(seq, det_to_gt, body_index, t_off: float = 0.0) -> list[_Window]:
 
 def _execute(engine, seq, windows, cfg, t_off: float, t_end: float | None):
     """Run ``seq`` (up to its time ``t_end``; None: all, then a short hold) from plan time 0 at
-    absolute time ``t_off``; the fingers may touch a window's tuber during it, and the tuber
+    absolute time ``t_off``. The fingers may touch a window's tuber during its pick, and the tuber
     carried from 0.3 s into its lift to its release is checked against everything else."""
-    def allowed(t):
+    def allowed(t):  # the issue: "fingers may touch the target tuber only" (its whole pick)
         return next((w.k for w in windows if w.t_start - 1e-9 <= t <= w.t_end + 1e-9), -1)
 
     def carried(t):
