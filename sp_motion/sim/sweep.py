@@ -46,6 +46,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ..config import ConfigModel
 from ..errors import InputError
 
 SCHEMA = "sp_motion.sweep/1"
@@ -283,11 +284,17 @@ def shared_scenes():
         fresh.layout, fresh.bodies = copy.deepcopy((layout, cm.bodies))
         return fresh.layout, fresh, scene
 
+    def plain(v):  # a cache-key form of a perceive argument (None: not cacheable)
+        if isinstance(v, (str, int, float, bool, type(None))):
+            return v
+        return v.model_dump_json() if isinstance(v, ConfigModel) else None
+
     def perceive(rgb, depth, camera, *args, **kwargs):
-        if (args or any(not isinstance(v, (str, int, float, bool, type(None))) for v in kwargs.values())
+        keyed = {k: plain(v) for k, v in kwargs.items()}
+        if (args or any(keyed[k] is None and v is not None for k, v in kwargs.items())
                 or not any(hit[2].rgb is rgb for hit in _SCENES.values())):
             return perceive0(rgb, depth, camera, *args, **kwargs)  # not the first image of a kept scene
-        key = (id(rgb), tuple(sorted(kwargs.items())))
+        key = (id(rgb), tuple(sorted(keyed.items())))
         hit = _PERCEIVED.get(key)
         if hit is None or hit[0] is not rgb:
             hit = (rgb, perceive0(rgb, depth, camera, **kwargs))

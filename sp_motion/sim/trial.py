@@ -33,6 +33,9 @@ from typing import Annotated, Any, ClassVar, Literal
 import numpy as np
 from pydantic import Field
 
+from perception.detect import DetectConfig
+from perception.geometry import SplitConfig
+
 from ..config import ConfigModel, Fraction, NonNegative, Positive
 from ..errors import SpMotionError
 from ..grasp_policy import GraspPolicy
@@ -73,6 +76,12 @@ class TrialConfig(ConfigModel):
     policy: GraspPolicy = Field(default_factory=GraspPolicy)
     sequence: SequenceConfig = Field(default_factory=SequenceConfig)
     detect_method: Literal["centroid", "nearest-contour", "auto"] = "centroid"  # perception.detect's method
+    # perception.detect's config. Trials split touching tubers harder than the library default
+    # (depth step 4 mm instead of 8, 2D neck ratio 0.75 instead of 0.6): on trial seeds 0-39
+    # (191 visible tubers) 44.5 % were picked against 38.2 %, not detected 22 against 35; a 3 mm
+    # step cut single tubers apart (29.8 %).
+    detect: DetectConfig = Field(default_factory=lambda: DetectConfig(depth_cut_m=0.004,
+                                                                      split=SplitConfig(neck_ratio=0.75)))
     lift_success: Positive = 0.10
     disturb_distance: Positive = 0.03
     contact_force: Positive = 10.0
@@ -191,7 +200,7 @@ def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None,
     from perception.camera import Camera
 
     camera = Camera.from_dict(scene.camera)
-    result = perceive(scene.rgb, scene.depth_m, camera, method=cfg.detect_method)
+    result = perceive(scene.rgb, scene.depth_m, camera, config=cfg.detect, method=cfg.detect_method)
     det_to_gt = match_detections(result, scene.instance)
     cfg.policy.apply_to(result, float(cell.ground_z))
     timing["perception_s"] = time.perf_counter() - t1
@@ -247,7 +256,7 @@ def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None,
             cm.write_back()
             scene_k = render_layout(layout)  # the camera looks again
             tp = time.perf_counter()
-            res_k = perceive(scene_k.rgb, scene_k.depth_m, camera, method=cfg.detect_method)
+            res_k = perceive(scene_k.rgb, scene_k.depth_m, camera, config=cfg.detect, method=cfg.detect_method)
             map_k = match_detections(res_k, scene_k.instance)
             timing["perception_s"] += time.perf_counter() - tp
             detected |= set(map_k.values())
