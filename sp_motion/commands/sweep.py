@@ -79,14 +79,13 @@ def build(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     from ..sim.sweep import check_out_dir, run_sweep, write_sweep
-    from ..sim.trials import check_ray_address
+    from ..sim.trials import check_ray_address, where_it_runs
 
     out = check_out_dir(args.out)
     grid, base, points = build(args)
     if args.ray_address is not None:
         check_ray_address(args.ray_address)
-    where = (f"Ray cluster {args.ray_address}" if args.ray_address else
-             f"local Ray, {args.workers} workers" if args.workers > 1 else "in-process")
+    where = where_it_runs(args.workers, args.ray_address)
     print(f"sweep: {len(points)} point(s) x {args.trials} trial(s) from seed {args.seed} "
           f"({' x '.join(f'{k} [{len(v)}]' for k, v in grid.items())}), {where}", flush=True)
     stats = run_sweep(points, args.trials, args.seed, out, workers=args.workers, ray_address=args.ray_address,

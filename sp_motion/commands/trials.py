@@ -114,14 +114,21 @@ def build_config(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..sim.trials import check_out_dir, check_ray_address, class_table, run_trials, summarize, write_trials
+    from ..sim.trials import (
+        check_out_dir,
+        check_ray_address,
+        class_table,
+        run_trials,
+        summarize,
+        where_it_runs,
+        write_trials,
+    )
 
     out = check_out_dir(args.out)
     cfg, plan_config = build_config(args)
     if args.ray_address is not None:
         check_ray_address(args.ray_address)
-    where = (f"Ray cluster {args.ray_address}" if args.ray_address else
-             f"local Ray, {args.workers} workers" if args.workers > 1 else "in-process")
+    where = where_it_runs(args.workers, args.ray_address)
     print(f"{args.n} trial(s) from seed {args.seed}: robot {cfg.robot}, cell {cfg.cell}, engine {cfg.engine}, "
           f"gripper {cfg.physics.gripper_force:g} N, {where}", flush=True)
     results = run_trials(args.n, args.seed, cfg, plan_config=plan_config, workers=args.workers,

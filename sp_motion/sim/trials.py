@@ -214,6 +214,13 @@ def _worker_env() -> dict[str, str]:
     return env
 
 
+def where_it_runs(workers: int, ray_address: str | None) -> str:
+    """How a batch runs, for the commands' first line."""
+    if ray_address:
+        return f"Ray cluster {ray_address}"
+    return f"local Ray, {workers} workers" if workers > 1 else "in-process"
+
+
 def check_ray_address(address: str) -> None:
     """Refuse quickly (``CONNECT_TIMEOUT_S``) an address with nothing listening: ``host:port``
     (a cluster's GCS, ``ray start --head`` prints it) or ``ray://host:port`` (Ray Client);
