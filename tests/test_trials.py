@@ -125,18 +125,20 @@ def _no_crate_cell(tmp_path):
     return path
 
 
-@pytest.mark.parametrize("case", ["n0", "engine", "ray", "ray_syntax", "no_crate", "out_file", "force",
+@pytest.mark.parametrize("case", ["n0", "engine", "ur5", "ray", "ray_syntax", "no_crate", "out_file", "force",
                                   "trial_config"])
 def test_cli_bad_input(case, tmp_path, capsys):
     out = tmp_path / "out"
     args = ["trials", "--n", "1", "--seed", "0", "--out", str(out)]
-    expect = {"n0": "--n", "engine": "--engine", "ray": "--ray-address",
+    expect = {"n0": "--n", "engine": "--engine", "ur5": "FR3", "ray": "--ray-address",
               "ray_syntax": "--ray-address", "no_crate": "crate", "out_file": "is a file",
               "force": "--gripper-force", "trial_config": "gripper_force"}[case]
     if case == "n0":
         args[2] = "0"
     elif case == "engine":
         args += ["--engine", "bullet"]
+    elif case == "ur5":
+        args += ["--robot", "ur5"]
     elif case == "ray":
         args += ["--ray-address", f"127.0.0.1:{_free_port()}"]
     elif case == "ray_syntax":

@@ -84,6 +84,7 @@ def build_config(args: argparse.Namespace):
     from ..cell import load_cell
     from ..plan import PlanConfig
     from ..robot import available_robots, load_robot
+    from ..sim.model import check_robot
     from ..sim.trial import TrialConfig
 
     cfg = TrialConfig.from_yaml(args.trial_config) if args.trial_config else TrialConfig()
@@ -105,6 +106,7 @@ def build_config(args: argparse.Namespace):
         cfg.cell = _abs_if_file(cfg.cell)
         cell = load_cell(cfg.cell)
     robot = load_robot(cfg.robot)
+    check_robot(robot)  # the physics cell is an FR3: refuse another arm before anything runs
     cell.check_reach(robot)  # a crate out of reach: one line naming the cell file
     if args.gripper_force is not None:
         cfg.physics.gripper_force = args.gripper_force

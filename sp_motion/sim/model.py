@@ -60,6 +60,14 @@ def franky_sim_mjcf() -> Path:
     return Path(franky_sim.__file__).parent / "assets" / "fr3.xml"
 
 
+def check_robot(robot) -> None:
+    """The physics cell is franky-sim's FR3 + Franka hand: refuse plans for another arm
+    (InputError, one line) before anything runs."""
+    if getattr(robot, "name", None) != "fr3":
+        raise InputError(f"physics trials model franky-sim's FR3 + Franka hand; robot "
+                         f"{getattr(robot, 'name', robot)!r} is not it (use --robot fr3 and an fr3 cell)")
+
+
 class PhysicsConfig(ConfigModel):
     """Physical parameters of the cell (SI units). See the module docstring for the choices."""
 

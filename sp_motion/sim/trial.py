@@ -40,7 +40,7 @@ from ..config import ConfigModel, Fraction, NonNegative, Positive
 from ..errors import SpMotionError
 from ..grasp_policy import GraspPolicy
 from ..sequence import SequenceConfig
-from .model import CellModel, PhysicsConfig
+from .model import CellModel, PhysicsConfig, check_robot
 
 Engine = Literal["mujoco", "franky-sim"]
 ENGINES = ("mujoco", "franky-sim")
@@ -189,6 +189,7 @@ def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None,
     t0 = time.perf_counter()
     cell = load_cell(cfg.cell)
     robot = load_robot(cfg.robot)
+    check_robot(robot)
     layout, cm, scene = settled_scene(seed, cfg, cell, robot)
     timing["scene_s"] = time.perf_counter() - t0
     gt = {g["id"]: g for g in scene.gt["tubers"]}
