@@ -41,6 +41,7 @@ came before.
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 from dataclasses import dataclass
 
@@ -217,6 +218,17 @@ _GUESS = np.array([1.0, 0.0, 0.0])  # GJK's start: coal's default guess, every q
 _HINT = np.zeros(2, dtype=np.int32)  # support search starts at vertex 0 of both shapes
 #: Default resolution (rad, largest joint travel) below which an unproven stretch is a collision.
 RESOLUTION = 1e-4
+#: Broad phase (:meth:`CollisionChecker._bounds`): a pair whose bounding volumes (a sphere per
+#: moving geometry, a world AABB per static object, the plane itself for a half-space) are
+#: farther apart than its margin plus this (m) is not handed to GJK; the volumes' gap, a lower
+#: bound of its distance, stands in for it. Most of the ~370 pairs of a cluttered bed are that far
+#: at any configuration (typically < 20 are near), and GJK plus its per-pair guess reset cost
+#: ~0.7 µs a pair from Python. A lower bound in place of the distance only makes a motion
+#: certificate harder to pass, never easier; and since a far pair is at least this much clear of
+#: its margin, it is proven along any stretch whose swept bound is below twice this, long before
+#: the resolution: decisions and the contacts reported stay those of the exact distances.
+BROAD_PHASE_GAP = 0.02
+_FEW_PAIRS = 24  # a motion check's narrowed-down query up to this many pairs: all exact
 
 
 class CollisionChecker:
@@ -274,9 +286,12 @@ class CollisionChecker:
         self._attached: dict[str, tuple[int, float]] = {}  # name -> (geom id, ground margin)
         self._attached_object_margin: dict[str, float | None] = {}
         self._lever_cache: dict[int, np.ndarray] = {}  # geom id -> its lever arms (nv,)
+        self._slot_info: dict[int, tuple] = {}  # geom id -> _describe_slot (dropped when the slot changes)
+        self._data = None
         self._chain_cache: dict[int, np.ndarray] = {}  # joint -> mask of the joints moving it
         self._defer, self._dirty = 0, False  # see batch()
         self._sphere_cache: dict[int, tuple] = {}  # id(geometry) -> (geometry, centre, radius)
+        self._aabb_cache: dict[int, tuple] = {}  # id(geometry) -> (geometry, placement, world AABB)
         self.ground_z: float | None = None
         if ground_z is not None:
             self.set_ground(ground_z)
@@ -299,46 +314,58 @@ class CollisionChecker:
                 self._rebuild()
 
     def _rebuild(self) -> None:
+        """Pair tables and pinocchio's collision data for the current pairs. Called after every
+        scene change (a pick sequence makes ~6 per pick), so it is vectorised: ~0.3 ms for ~370
+        pairs, most of it pinocchio's GeometryData (the distance functors hold pointers to the
+        geometries, which a reused slot replaces: they are built anew)."""
         if self._defer:
             self._dirty = True
             return
         self._dirty = False
         gm = self.geom_model
-        self._pairs = sorted(self._pair_margin)
+        if self._pair_margin:
+            ij = np.array(list(self._pair_margin), dtype=int)
+            margins = np.fromiter(self._pair_margin.values(), dtype=float, count=len(ij))
+            order = np.lexsort((ij[:, 1], ij[:, 0]))  # sorted (i, j), as pinocchio lists them
+            ij, margins = ij[order], margins[order]
+        else:
+            ij, margins = np.zeros((0, 2), dtype=int), np.zeros(0)
+        self._pair_ij = ij
+        self._pairs = list(map(tuple, ij.tolist()))
         # one call instead of one per pair; pinocchio lists an upper-triangular map row by row,
         # i.e. in the same (i, j) order as self._pairs (checked below)
         n_geoms = len(gm.geometryObjects)
         pair_map = np.zeros((n_geoms, n_geoms), dtype=bool)
-        if self._pairs:
-            ii, jj = np.array(self._pairs).T
-            pair_map[ii, jj] = True
+        pair_map[ij[:, 0], ij[:, 1]] = True
         gm.setCollisionPairs(pair_map, True)
         if gm.collisionPairs and (len(gm.collisionPairs) != len(self._pairs)
                                   or (gm.collisionPairs[0].first, gm.collisionPairs[0].second) != self._pairs[0]
                                   or (gm.collisionPairs[-1].first, gm.collisionPairs[-1].second) != self._pairs[-1]):
             raise RuntimeError("pinocchio's collision pair order differs from the checker's")  # pragma: no cover
         self.geom_data = pin.GeometryData(gm)
-        self._data = self.robot.model.createData()
+        if getattr(self, "_data", None) is None:
+            self._data = self.robot.model.createData()
         # (only distances are computed: the collision requests' margins are never read)
         # coal's GJK starts from the support vertex where the pair's previous run ended (its
         # solver keeps it even under DefaultGuess), and pinocchio writes each result's guess back
         # into the request: answers then differ by up to GJK's tolerance (observed 0.9 µm) with
-        # what was asked before. So each query restarts every pair from one fixed guess.
-        self._dist_requests = list(self.geom_data.distanceRequests)
-        self._dist_results = list(self.geom_data.distanceResults)  # the same objects, filled per query
-        for r in self._dist_requests:
-            r.gjk_initial_guess = coal.GJKInitialGuess.CachedGuess
+        # what was asked before. So each query restarts every pair it computes from one fixed
+        # guess (_reset_guess; the requests are switched to the cached guess there, as needed).
+        self._dist_requests = self.geom_data.distanceRequests  # (indexing gives the element itself)
+        self._guess_mode_set = np.zeros(len(ij), dtype=bool)
         # finger-vs-ground pairs: "strict" (ground + margin) or "soil" (deeper floor, no margin)
-        fingers = set(self._finger_geoms) | self._attached_ids()  # the soil allowance's geometries
-        ground = set(self._objects.get("ground", ([], 0))[0])
-        floor = set(self._objects.get("soil_floor", ([], 0))[0])
-        def between(a: set, b: set) -> list[int]:
-            return [k for k, (i, j) in enumerate(self._pairs)
-                    if (i in a and j in b) or (j in a and i in b)]
+        fingers = np.array(sorted(set(self._finger_geoms) | self._attached_ids()), dtype=int)
+        ground = np.array(self._objects.get("ground", ([], 0))[0], dtype=int)
+        floor = np.array(self._objects.get("soil_floor", ([], 0))[0], dtype=int)
+
+        def between(a: np.ndarray, b: np.ndarray) -> list[int]:
+            i, j = ij[:, 0], ij[:, 1]
+            hit = (np.isin(i, a) & np.isin(j, b)) | (np.isin(j, a) & np.isin(i, b))
+            return np.flatnonzero(hit).tolist()
 
         self._strict_pairs = between(fingers, ground)
         self._soil_pairs = between(fingers, floor)
-        self._pair_margins = np.array([self._pair_margin[p] for p in self._pairs], dtype=float)
+        self._pair_margins = margins
         self._pair_weights = self._weights()
         n = len(self._pairs)
         self._active_mask = {}
@@ -347,9 +374,20 @@ class CollisionChecker:
             mask[self._soil_pairs if not soil else self._strict_pairs] = False
             self._active_mask[soil] = mask
         self._recent: dict = {}  # (q bytes, mode) -> distances of every pair (see _distances)
+        self._recent_bounds: dict = {}  # the same for _bounds
         self._tcp_pairs = None  # see tcp_contacts
+        self._broad = None  # see _broad_table
         self._mode = None
         self._set_mode(False)
+
+    def _reset_guess(self, k: int) -> None:
+        """Restart pair ``k``'s GJK from the fixed guess (see _rebuild)."""
+        r = self._dist_requests[k]
+        if not self._guess_mode_set[k]:
+            r.gjk_initial_guess = coal.GJKInitialGuess.CachedGuess
+            self._guess_mode_set[k] = True
+        r.cached_gjk_guess = _GUESS
+        r.cached_support_func_guess = _HINT
 
     def _weights(self) -> np.ndarray:
         """``W`` (n_pairs, nv): the pair's distance changes by at most ``W · |Δq|`` (see the
@@ -362,21 +400,45 @@ class CollisionChecker:
             if i not in self._lever_cache:
                 self._lever_cache[i] = _lever_of(self.robot, gos[i])
             lever[:, i] = self._lever_cache[i]
-        moved_by = np.zeros((len(gos), nv), dtype=bool)  # the joints (v index) that move each geometry
-        for g, go in enumerate(gos):
-            row = self._chain_cache.get(go.parentJoint)
-            if row is None:
-                row = np.zeros(nv, dtype=bool)
-                for j in model.supports[go.parentJoint]:
-                    if j != 0:
-                        row[model.joints[j].idx_v] = True
-                self._chain_cache[go.parentJoint] = row
-            moved_by[g] = row
         if not self._pairs:
             return np.zeros((0, nv))
-        i, j = np.array(self._pairs).T
+        moved_by = np.array([self._moved_by(g) for g in range(len(gos))])  # the joints (v index) moving each
+        i, j = self._pair_ij[:, 0], self._pair_ij[:, 1]
         shared = moved_by[i] & moved_by[j]
         return np.where(shared, 0.0, lever[:, i].T + lever[:, j].T)
+
+    def _moved_by(self, g: int) -> np.ndarray:
+        """Mask (nv,) of the joints that move geometry ``g`` (cached per slot; see _add_geometry)."""
+        info = self._slot_info.get(g)
+        if info is None:
+            info = self._slot_info[g] = self._describe_slot(g)
+        return info[0]
+
+    def _describe_slot(self, g: int) -> tuple:
+        """(mask of the joints moving it, broad-phase kind, parameters) of geometry slot ``g``:
+        "sphere" (centre in its joint's frame, radius), "box" (world AABB lo, hi), "plane"
+        (world normal, offset: points x with n·x ≤ d), or "none" (never bounded)."""
+        model = self.robot.model
+        go = self.geom_model.geometryObjects[g]
+        nv = model.nv
+        row = self._chain_cache.get(go.parentJoint)
+        if row is None:
+            row = np.zeros(nv, dtype=bool)
+            for j in model.supports[go.parentJoint]:
+                if j != 0:
+                    row[model.joints[j].idx_v] = True
+            self._chain_cache[go.parentJoint] = row
+        if go.parentJoint != 0:
+            c, r = self._sphere(go.geometry)
+            if np.isfinite(r):
+                return row, "sphere", (int(go.parentJoint), go.placement.act(c), float(r))
+            return row, "none", ()
+        if isinstance(go.geometry, coal.Halfspace):
+            M = go.placement
+            nw = M.rotation @ np.asarray(go.geometry.n, dtype=float)
+            return row, "plane", (nw, float(go.geometry.d) + float(nw @ M.translation))
+        box = self._world_aabb(go)
+        return (row, "box", box) if box is not None else (row, "none", ())
 
     def _set_mode(self, fingers_in_soil: bool) -> None:
         if self._mode is fingers_in_soil:
@@ -403,8 +465,11 @@ class CollisionChecker:
             go = gm.geometryObjects[i]
             go.geometry, go.parentJoint, go.parentFrame, go.placement = geometry, joint, frame, placement
             self._lever_cache.pop(i, None)
+            self._slot_info.pop(i, None)
             return i
-        return gm.addGeometryObject(pin.GeometryObject(name, joint, frame, placement, geometry))
+        i = gm.addGeometryObject(pin.GeometryObject(name, joint, frame, placement, geometry))
+        self._slot_info.pop(i, None)
+        return i
 
     def _attached_ids(self) -> set[int]:
         return {i for i, _ in self._attached.values()}
@@ -573,7 +638,7 @@ class CollisionChecker:
         ``fingers_in_soil``: let the fingers reach ``finger_soil_depth`` below the ground
         (near the grasp). Same distances as :meth:`check_motion`, so the two never disagree."""
         self._set_mode(fingers_in_soil)
-        return bool(np.any(self._distances(self.robot.check_q(q)) < self._pair_margins))
+        return bool(np.any(self._bounds(self.robot.check_q(q)) < self._pair_margins))
 
     def _distances(self, q: np.ndarray, pairs: np.ndarray | None = None) -> np.ndarray:
         """Signed distance (m) of every pair at ``q``, less DISTANCE_TOL (inactive pairs: +inf).
@@ -585,11 +650,10 @@ class CollisionChecker:
             hit = self._recent.get(key)
             if hit is not None:
                 return hit.copy()
-            for r in self._dist_requests:
-                r.cached_gjk_guess = _GUESS
-                r.cached_support_func_guess = _HINT
+            for k in range(len(self._pairs)):
+                self._reset_guess(k)
             pin.computeDistances(self.robot.model, self._data, self.geom_model, self.geom_data, q)
-            d = np.fromiter((r.min_distance for r in self._dist_results), dtype=float,
+            d = np.fromiter((r.min_distance for r in self.geom_data.distanceResults), dtype=float,
                             count=len(self._pairs)) - DISTANCE_TOL
             d[~self._active_mask[bool(self._mode)]] = np.inf
             if len(self._recent) >= 8:
@@ -599,13 +663,156 @@ class CollisionChecker:
         pin.updateGeometryPlacements(self.robot.model, self._data, self.geom_model, self.geom_data, q)
         d = np.full(len(self._pairs), np.inf)
         gm, gd = self.geom_model, self.geom_data
-        reqs = self._dist_requests
         for k in pairs:
-            r = reqs[k]
-            r.cached_gjk_guess = _GUESS
-            r.cached_support_func_guess = _HINT
+            self._reset_guess(int(k))
             d[k] = pin.computeDistance(gm, gd, int(k)).min_distance - DISTANCE_TOL
         return d
+
+    def _bounds(self, q: np.ndarray, pairs: np.ndarray | None = None) -> np.ndarray:
+        """Like :meth:`_distances` (less DISTANCE_TOL, inactive or unrequested pairs +inf), but
+        a pair whose broad-phase gap exceeds its margin by :data:`BROAD_PHASE_GAP` gets that gap
+        (a lower bound of its distance) instead of a GJK run. Every pair closer than its margin
+        plus the gap gets its exact distance, so comparisons with the margins decide as
+        :meth:`_distances` does; a motion certificate is only more cautious (see the constant).
+        A few ``pairs`` (a motion check narrowed down to them) are all computed exactly: the
+        broad phase costs more than their GJK runs."""
+        if pairs is None:
+            key = (q.tobytes(), bool(self._mode))
+            hit = self._recent_bounds.get(key)
+            if hit is not None:
+                return hit.copy()
+        gm, gd = self.geom_model, self.geom_data
+        pin.updateGeometryPlacements(self.robot.model, self._data, gm, gd, q)
+        active = self._active_mask[bool(self._mode)]
+        reset = self._reset_guess
+        if pairs is not None and len(pairs) <= _FEW_PAIRS:
+            d = np.full(len(self._pairs), np.inf)
+            for k in pairs[active[pairs]].tolist():
+                reset(k)
+                d[k] = pin.computeDistance(gm, gd, k).min_distance - DISTANCE_TOL
+            return d
+        d = self._broad_gaps() - DISTANCE_TOL
+        want = active
+        if pairs is not None:
+            want = np.zeros_like(active)
+            want[pairs] = active[pairs]
+        for k in np.flatnonzero(want & (d < self._pair_margins + BROAD_PHASE_GAP)).tolist():
+            reset(k)
+            d[k] = pin.computeDistance(gm, gd, k).min_distance - DISTANCE_TOL
+        d[~want] = np.inf
+        if pairs is None:
+            if len(self._recent_bounds) >= 8:
+                self._recent_bounds.pop(next(iter(self._recent_bounds)))
+            self._recent_bounds[key] = d.copy()
+        return d
+
+    def _bounds_of(self, q: np.ndarray, pairs: np.ndarray) -> np.ndarray:
+        """``_bounds(q, pairs)[pairs]`` (inactive pairs +inf), without the full-length arrays
+        when ``pairs`` are few (a narrowed-down motion check)."""
+        if len(pairs) > _FEW_PAIRS:
+            return self._bounds(q, pairs)[pairs]
+        gm, gd = self.geom_model, self.geom_data
+        pin.updateGeometryPlacements(self.robot.model, self._data, gm, gd, q)
+        active = self._active_mask[bool(self._mode)]
+        out = np.full(len(pairs), np.inf)
+        reset = self._reset_guess
+        for n, k in enumerate(pairs.tolist()):
+            if active[k]:
+                reset(k)
+                out[n] = pin.computeDistance(gm, gd, k).min_distance - DISTANCE_TOL
+        return out
+
+    def _broad_gaps(self) -> np.ndarray:
+        """Per pair, a lower bound (m) of its distance at the placements last computed (the
+        robot's joint placements in ``self._data``): the gap between the pair's bounding volumes
+        when positive, else a non-positive number (never used as a distance)."""
+        if self._broad is None:
+            self._broad = self._broad_table()
+        (joints, jidx, c_local, r_mov, lo, hi, k_box, flat_box, k_mm, a_mm, b_mm, r_mm,
+         k_hs, a_hs, n_hs, d_hs) = self._broad
+        lb = np.full(len(self._pairs), -np.inf)
+        if not len(joints):
+            return lb
+        data = self._data
+        H = np.array([data.oMi[j].homogeneous for j in joints])[jidx]
+        c = np.einsum("kab,kb->ka", H[:, :3, :3], c_local) + H[:, :3, 3]  # sphere centres (world)
+        if len(k_box):  # every moving sphere against every static box at once
+            g = np.maximum(np.maximum(lo - c[:, None], c[:, None] - hi), 0.0)
+            grid = np.sqrt(np.einsum("msk,msk->ms", g, g)) - r_mov[:, None]
+            lb[k_box] = grid.ravel()[flat_box]
+        if len(k_mm):
+            v = c[a_mm] - c[b_mm]
+            lb[k_mm] = np.sqrt(np.einsum("ij,ij->i", v, v)) - r_mm
+        if len(k_hs):
+            lb[k_hs] = np.einsum("ij,ij->i", c[a_hs], n_hs) - d_hs
+        return lb
+
+    def _broad_table(self):
+        """The broad phase's constants for the current pairs (see _describe_slot): the moving
+        geometries' bounding spheres in their joints' frames, the static ones' world AABBs, the
+        half-spaces' planes, and which pair is which kind (others are always computed)."""
+        n = len(self.geom_model.geometryObjects)
+        for g in range(n):
+            self._moved_by(g)  # fills _slot_info
+        info = [self._slot_info[g] for g in range(n)]
+        moving = [g for g in range(n) if info[g][1] == "sphere"]
+        statics = [g for g in range(n) if info[g][1] == "box"]
+        joints = sorted({info[g][2][0] for g in moving})
+        jidx = np.array([joints.index(info[g][2][0]) for g in moving], dtype=int)
+        c_local = np.array([info[g][2][1] for g in moving], dtype=float).reshape(-1, 3)
+        r_mov = np.array([info[g][2][2] for g in moving], dtype=float)
+        lo = np.array([info[g][2][0] for g in statics], dtype=float).reshape(-1, 3)
+        hi = np.array([info[g][2][1] for g in statics], dtype=float).reshape(-1, 3)
+        mi = np.full(n, -1)
+        mi[moving] = np.arange(len(moving))
+        bi = np.full(n, -1)
+        bi[statics] = np.arange(len(statics))
+        plane = np.array([info[g][1] == "plane" for g in range(n)], dtype=bool)
+        normals = np.array([info[g][2][0] if plane[g] else np.zeros(3) for g in range(n)]).reshape(-1, 3)
+        offsets = np.array([info[g][2][1] if plane[g] else 0.0 for g in range(n)])
+        i, j = self._pair_ij[:, 0], self._pair_ij[:, 1]
+        mm = (mi[i] >= 0) & (mi[j] >= 0)
+        a = np.where(mi[i] >= 0, i, j)  # the moving one (if any) ...
+        b = np.where(mi[i] >= 0, j, i)  # ... and the other
+        one = (mi[a] >= 0) & ~mm
+        k_box = np.flatnonzero(one & (bi[b] >= 0))
+        k_hs = np.flatnonzero(one & plane[b])
+        k_mm = np.flatnonzero(mm)
+        a_mm, b_mm = mi[i[k_mm]], mi[j[k_mm]]
+        a_hs = mi[a[k_hs]]
+        return (joints, jidx, c_local, r_mov, lo, hi, k_box, mi[a[k_box]] * len(statics) + bi[b[k_box]],
+                k_mm, a_mm, b_mm, r_mov[a_mm] + r_mov[b_mm], k_hs, a_hs, normals[b[k_hs]],
+                offsets[b[k_hs]] + r_mov[a_hs])
+
+    def _sphere(self, g) -> tuple[np.ndarray, float]:
+        """(centre in the geometry's frame, radius) of a sphere holding geometry ``g`` (cached)."""
+        cache = self._sphere_cache
+        hit = cache.get(id(g))
+        if hit is None or hit[0] is not g:  # keyed by identity, the geometry kept alive with it
+            if len(cache) > 4 * len(self.geom_model.geometryObjects):
+                cache.clear()
+            hit = cache[id(g)] = (g, *_bounding_sphere(g))
+        return hit[1], hit[2]
+
+    def _world_aabb(self, go) -> tuple[np.ndarray, np.ndarray] | None:
+        """World AABB (lo, hi) of a static geometry object (its vertices, else its local AABB's
+        corners, moved by its placement); None if it has none (then never bounded)."""
+        g, M = go.geometry, go.placement
+        cache = self._aabb_cache
+        hit = cache.get(id(g))
+        if hit is not None and hit[0] is g and np.array_equal(hit[1], M.homogeneous):
+            return hit[2]
+        if len(cache) > 4 * len(self.geom_model.geometryObjects):
+            cache.clear()
+        v = _vertices(g)
+        if v is None or not len(v):
+            g.computeLocalAABB()
+            a, b = np.asarray(g.aabb_local.min_, dtype=float), np.asarray(g.aabb_local.max_, dtype=float)
+            v = np.array([[x, y, z] for x in (a[0], b[0]) for y in (a[1], b[1]) for z in (a[2], b[2])])
+        w = v @ M.rotation.T + M.translation
+        box = (w.min(axis=0), w.max(axis=0)) if np.all(np.isfinite(w)) else None
+        cache[id(g)] = (g, M.homogeneous.copy(), box)
+        return box
 
     def _contacts_from(self, d: np.ndarray, pairs=None) -> list[Contact]:
         """Contacts of the pairs closer than their margin (or of ``pairs``, pair indices); ``d``
@@ -625,7 +832,7 @@ class CollisionChecker:
     def contacts(self, q, fingers_in_soil: bool = False) -> list[Contact]:
         """Every checked pair closer than its margin at ``q``, with its distance (closest first)."""
         self._set_mode(fingers_in_soil)
-        return self._contacts_from(self._distances(self.robot.check_q(q)))
+        return self._contacts_from(self._bounds(self.robot.check_q(q)))
 
     def min_distance(self, q, fingers_in_soil: bool = False) -> Contact:
         """The closest checked pair at ``q``."""
@@ -685,15 +892,7 @@ class CollisionChecker:
                 if a in tcp_T and b in statics:
                     pairs.append((k, a, b, tcp_T[a]))
         ca, ra, cb, rb = [], [], [], []
-        cache = self._sphere_cache
-        if len(cache) > 4 * len(gos):
-            cache.clear()
-
-        def sphere(g):
-            hit = cache.get(id(g))
-            if hit is None or hit[0] is not g:  # keyed by identity, the geometry kept alive with it
-                hit = cache[id(g)] = (g, *_bounding_sphere(g))
-            return hit[1], hit[2]
+        sphere = self._sphere
 
         for _, a, b, T in pairs:
             c, r = sphere(gos[a].geometry)
@@ -732,46 +931,52 @@ class CollisionChecker:
             return MotionCollision((u - u0) / span, q, self._contacts_from(slack + margins))
 
         q0 = motion.q(u0)
-        d0 = self._distances(q0) - margins
+        d0 = self._bounds(q0) - margins
         self.last_evaluations = 1
         if np.any(d0 < 0):
             return found(u0, q0, d0)
         if u1 <= u0:
             return None
         q1 = motion.q(u1)
-        d1 = self._distances(q1) - margins
+        d1 = self._bounds(q1) - margins
         self.last_evaluations = 2
         first = None if np.all(d1 >= 0) else found(u1, q1, d1)
+        n = len(margins)
+
+        def full(idx: np.ndarray, values: np.ndarray) -> np.ndarray:
+            out = np.full(n, np.inf)
+            out[idx] = values
+            return out
+
         # depth-first, left half first: every stretch popped lies after all proven ones, so the
         # first collision found at a midpoint m is the earliest known; only [a, m] can hold an
-        # earlier one, and the search goes on there alone.
-        stack = [(u0, u1, d0, d1, np.isfinite(d0) & np.isfinite(d1))]
+        # earlier one, and the search goes on there alone. A stretch carries only the pairs not
+        # yet proven (indices, their weights and their slack at both ends): after the first
+        # split that is a handful, and the loop's cost is its numpy calls, not the pairs.
+        idx0 = np.flatnonzero(np.isfinite(d0) & np.isfinite(d1))
+        stack = [(u0, u1, idx0, W[idx0], d0[idx0], d1[idx0])]
         while stack:
-            a, b, da, db, todo = stack.pop()
+            a, b, idx, Wi, da, db = stack.pop()
             travel = motion.travel(a, b)
-            idx = np.flatnonzero(todo)
-            left = idx[da[idx] + db[idx] < W[idx] @ travel]
-            if left.size == 0:
+            keep = da + db < Wi @ travel
+            if not keep.any():
                 continue
+            left, Wl, da, db = idx[keep], Wi[keep], da[keep], db[keep]
             m = 0.5 * (a + b)
             qm = motion.q(m)
-            if float(np.max(travel)) <= resolution:  # cannot be proven clear: a collision
-                dm = self._distances(qm, left) - margins
-                self.last_evaluations += 1
-                if np.any(dm < 0):
-                    return found(m, qm, dm)
-                # at the margin here (not provably clear): report the pairs that are
-                return MotionCollision((m - u0) / span, qm, self._contacts_from(dm + margins, left))
-            dm = self._distances(qm, left if 2 * left.size < len(W) else None) - margins
+            dm = self._bounds_of(qm, left) - margins[left]
             self.last_evaluations += 1
-            mask = np.zeros_like(todo)
-            mask[left] = True
-            if np.any(dm[left] < 0):
-                first = found(m, qm, dm)
-                stack = [(a, m, da, dm, mask)]
+            if float(travel.max()) <= resolution:  # cannot be proven clear: a collision
+                if (dm < 0).any():
+                    return found(m, qm, full(left, dm))
+                # at the margin here (not provably clear): report the pairs that are
+                return MotionCollision((m - u0) / span, qm, self._contacts_from(full(left, dm + margins[left]), left))
+            if (dm < 0).any():
+                first = found(m, qm, full(left, dm))
+                stack = [(a, m, left, Wl, da, dm)]
                 continue
-            stack.append((m, b, dm, db, mask))
-            stack.append((a, m, da, dm, mask))
+            stack.append((m, b, left, Wl, dm, db))
+            stack.append((a, m, left, Wl, da, dm))
         return first
 
     def first_collision(self, qs, fingers_in_soil: bool = False) -> tuple[int, list[Contact]] | None:
@@ -812,7 +1017,12 @@ class _Polyline:
 
 
 class _SplineMotion:
-    """A TimedPath's spline q(s): travel bounded by (b − a) · max |dq/ds| over the pieces met."""
+    """A TimedPath's spline q(s): travel bounded by (b − a) · max |dq/ds| over the pieces met.
+
+    ``q(u)`` evaluates the spline's pieces itself: the same interval (closed on the right at
+    the last knot) and the same operations in the same order as scipy's PPoly (``c3 + c2·t +
+    c1·t² + c0·t³``, powers built up by products), so the same bits, without scipy's ~10 µs of
+    call overhead per point (a motion check evaluates tens of them)."""
 
     def __init__(self, piece):
         self._spline = piece._q
@@ -827,14 +1037,35 @@ class _SplineMotion:
         cand.append(np.where(inside, np.abs(a3 * tv * tv + a2 * tv + a1), 0.0))
         self._max_speed = np.max(cand, axis=0)  # (pieces, nq): max |dq_j/ds| on each piece
         self._x = x
+        self._xl = [float(v) for v in x]
+        self._c = np.ascontiguousarray(c, dtype=float)
+        self._plain = c.ndim == 3 and c.shape[0] == 4 and c.dtype == np.float64
 
     def q(self, u: float) -> np.ndarray:
-        return np.asarray(self._spline(u), dtype=float)
+        if not self._plain:  # pragma: no cover - every TimedPath spline is cubic
+            return np.asarray(self._spline(u), dtype=float)
+        x = self._xl
+        u = float(u)
+        if not (x[0] <= u <= x[-1]):  # outside (never asked): scipy's extrapolation
+            return np.asarray(self._spline(u), dtype=float)
+        i = min(bisect.bisect_right(x, u) - 1, len(x) - 2)
+        t = u - x[i]
+        c = self._c
+        z = t
+        res = 0.0 + c[3, i] * 1.0
+        res = res + c[2, i] * z
+        z = z * t
+        res = res + c[1, i] * z
+        z = z * t
+        return res + c[0, i] * z
 
     def travel(self, a: float, b: float) -> np.ndarray:
-        i = max(int(np.searchsorted(self._x, a, side="right")) - 1, 0)
-        j = min(int(np.searchsorted(self._x, b, side="left")), len(self._x) - 1)
+        x = self._xl
+        i = max(bisect.bisect_right(x, a) - 1, 0)
+        j = min(bisect.bisect_left(x, b), len(x) - 1)
         j = max(j, i + 1)
+        if j == i + 1:
+            return (b - a) * self._max_speed[i]
         return (b - a) * np.max(self._max_speed[i:j], axis=0)
 
 

@@ -260,3 +260,80 @@ def test_in_collision_always_has_contacts():
     assert c.contacts(q), "a refused configuration must name its contacts"
     hit = c.check_motion(np.array([q, q]))
     assert hit is not None and hit.contacts
+
+
+def _cluttered_checker(r):
+    """A checker with boxes, spheres, a capsule, a hull and a carried capsule around a grasp."""
+    import coal
+
+    c = CollisionChecker(r, margin=0.01)
+    rng = np.random.default_rng(4)
+    for k in range(6):
+        at = np.r_[rng.uniform(0.3, 0.6), rng.uniform(-0.3, 0.3), 0.05]
+        c.add_box(f"box{k}", rng.uniform(0.03, 0.2, 3), pin.SE3(pin.rpy.rpyToMatrix(*rng.uniform(-1, 1, 3)), at))
+    for k in range(4):
+        c.add_sphere(f"ball{k}", 0.03, np.r_[rng.uniform(0.3, 0.6), rng.uniform(-0.3, 0.3), 0.03], margin=0.0)
+    c.add_cylinder("post", 0.02, 0.3, pin.SE3(np.eye(3), np.array([0.45, 0.25, 0.15])))
+    c.add_convex("rock", rng.uniform(-0.03, 0.03, (20, 3)) + np.array([0.5, -0.1, 0.03]))
+    c.add_object("tuber", coal.Capsule(0.025, 0.06), pin.SE3(np.eye(3), np.array([0.5, 0.0, 0.03])),
+                 margin=0.0, allowed_links=["fr3_hand", "fr3_leftfinger", "fr3_rightfinger"])
+    c.attach("carried", coal.Capsule(0.02, 0.05), pin.SE3(np.eye(3), np.array([0.0, 0.0, 0.02])))
+    return c
+
+
+def test_broad_phase_bounds_are_exact_near_and_lower_bounds_far():
+    """The broad phase gives a pair's exact distance whenever it is within its margin plus
+    BROAD_PHASE_GAP, else a lower bound above that: at random and near-grasp configurations,
+    in both soil modes."""
+    from sp_motion.collision import BROAD_PHASE_GAP
+
+    r = load_robot("fr3")
+    c = _cluttered_checker(r)
+    rng = np.random.default_rng(2)
+    q_low = solve_ik(r, pin.SE3(DOWN, np.array([0.5, 0.0, 0.06])))
+    qs = [rng.uniform(r.limits.q_min, r.limits.q_max) for _ in range(60)]
+    qs += [q_low + rng.normal(scale=0.05, size=r.nq) for _ in range(60)]
+    near_seen = far_seen = 0
+    for soil in (False, True):
+        c._set_mode(soil)
+        for q in qs:
+            exact, bound = c._distances(q), c._bounds(q)
+            assert np.array_equal(np.isinf(exact), np.isinf(bound))
+            near = bound < c._pair_margins + BROAD_PHASE_GAP
+            assert np.array_equal(bound[near], exact[near])
+            assert np.all(bound[~near] <= exact[~near])
+            near_seen += int(np.sum(near & np.isfinite(bound)))
+            far_seen += int(np.sum(~near))
+            assert c.in_collision(q, soil) == bool(np.any(exact < c._pair_margins))
+    assert near_seen > 0 and far_seen > near_seen
+
+
+def test_broad_phase_leaves_motion_checks_unchanged(monkeypatch):
+    """check_motion with the broad phase gives the same answers (place, configuration,
+    contacts) as with every pair computed exactly (an infinite gap)."""
+    import sp_motion.collision as collision
+
+    r = load_robot("fr3")
+    c = _cluttered_checker(r)
+    rng = np.random.default_rng(5)
+    q_low = solve_ik(r, pin.SE3(DOWN, np.array([0.5, 0.0, 0.06])))
+    motions = []
+    for _ in range(25):
+        q0 = q_low + rng.normal(scale=0.3, size=r.nq)
+        q1 = np.clip(q0 + rng.uniform(-1.0, 1.0, r.nq), r.limits.q_min, r.limits.q_max)
+        motions.append(np.array([q0, 0.5 * (q0 + q1) + rng.normal(scale=0.1, size=r.nq), q1]))
+
+    def answers():
+        out = []
+        for path in motions:
+            for soil in (False, True):
+                hit = c.check_motion(path, soil)
+                out.append(None if hit is None else
+                           (hit.s, hit.q.tobytes(), [(k.first, k.second, k.distance) for k in hit.contacts]))
+        return out
+
+    with_broad = answers()
+    monkeypatch.setattr(collision, "BROAD_PHASE_GAP", np.inf)
+    c._recent_bounds.clear()
+    assert answers() == with_broad
+    assert any(a is None for a in with_broad) and any(a is not None for a in with_broad)
