@@ -16,12 +16,16 @@ depth=data.depth_m)``. Measured:
     segment end too): the robot vs itself and the ground on its exact meshes
     (``tests/exact_check.py``'s ``ExactChecker``, contact margin 0, the soil allowance near the
     grasp); every robot geometry (exact meshes) vs every other tuber's ground-truth mesh (coal
-    BVH from the OBJ) and the crate boxes; the carried tuber — its obstacle body fixed in the TCP
-    frame, placement ``fk(q) * T_grasp^-1 * world_T_obstacle`` — from the grasp segment to the
-    end of the release, against the other tubers' meshes and the crate boxes. A picked tuber's
-    mesh is gone from the bed from its lift start on; during its own pick the hand and fingers
-    may touch it (the arm links may not). A bounding sphere vs AABB broad phase selects the pairs
-    handed to ``coal.collide``. Counted as samples in collision (and events: runs of them).
+    BVH from the OBJ) and the crate boxes; the carried tuber — its own ground-truth mesh, rigidly
+    with the TCP from its lift start (placement ``fk(q) * fk(q_lift_start)^-1``) to the end of
+    the release — against the other tubers' meshes and the crate boxes. Tubers (and crate boxes:
+    the generator does not know the cell) whose meshes its mesh already meets where it lay ("rest
+    contacts", counted) are left out of that until the TCP has risen by its gt width: a tuber
+    beside it is left behind by then, one lying on it is not. The planner's own bodies are not
+    used here. A picked tuber's mesh is gone from the bed from its lift start on; during its
+    own pick the hand and fingers may touch it (the arm links may not). A bounding sphere vs
+    AABB broad phase selects the pairs handed to ``coal.collide``. Counted as samples in
+    collision (and events: runs of them).
 (c) **limit violations**: ``sp_motion.validate.validate_trajectory(traj, limits, dt=1e-3)`` again.
 (d) **planning time per pick**: ``PickRecord.timing_ms`` summed (the record of a tuber retried at
     the end holds its last try only); median / p95 over picked tubers and over all records; the
@@ -126,6 +130,12 @@ def local_sphere(g) -> tuple[np.ndarray, float]:
     raise TypeError(f"no bounding sphere for {type(g).__name__}")
 
 
+def mesh_sphere(mesh) -> tuple[np.ndarray, float]:
+    """(centre, radius) enclosing a gt mesh entry (bvh, aabb lo, aabb hi) in its own frame."""
+    _, lo, hi = mesh
+    return 0.5 * (lo + hi), float(0.5 * np.linalg.norm(hi - lo))
+
+
 def sphere_hits(c: np.ndarray, r: float, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """Which AABBs (lo, hi: (K, 3)) the sphere (c, r) may touch."""
     d = np.maximum(0.0, np.maximum(lo - c, c - hi))
@@ -158,6 +168,7 @@ class DenseCheck:
         self.pin = pin
         self.coal = coal
         self.req = coal.CollisionRequest()
+        self.rest_contacts = 0  # (carried, other) gt mesh pairs already meeting where the carried one lay
 
     def _collide(self, g1, T1, g2, T2) -> bool:
         res = self.coal.CollisionResult()
@@ -196,7 +207,7 @@ class DenseCheck:
             lift = [s.t_start for s in rec.segments if s.name == "lift"]
             if gid is not None and lift:
                 gone_at[gid] = min(gone_at.get(gid, np.inf), lift[0])
-        tubers = {o.detection_index: o for o in sp.obstacles if o.kind == "tuber"}
+        widths = {int(t["id"]): float(t["width_m"]) for t in data.tubers}
         carried_cache = {}
         out = []
         for k in range(ts.size):
@@ -233,25 +244,42 @@ class DenseCheck:
                 out.append(("robot vs other tuber", name, t))
             if hit_crate:
                 out.append(("robot vs crate", name, t))
-            # the carried tuber: grasp .. release of its own pick
-            if rec is None or name not in ("grasp", "lift", "transfer_place", "place", "release"):
-                continue
-            ob = tubers.get(rec.tuber)
-            if ob is None:
+            # the carried tuber: its own ground-truth mesh, rigidly with the TCP from its lift on
+            if rec is None or target is None or name not in ("lift", "transfer_place", "place", "release"):
                 continue
             if rec.tuber not in carried_cache:
-                geom, M = ob.geometry()
-                carried_cache[rec.tuber] = (geom, rec.plan.poses["grasp"].inverse() * M, local_sphere(geom))
-            geom, TM, (c0, r) = carried_cache[rec.tuber]
-            W = robot.fk(q[k]) * TM
+                t_lift = min(s.t_start for s in rec.segments if s.name == "lift")
+                k0 = int(np.searchsorted(ts, t_lift - 1e-12))
+                T_rest = robot.fk(q[k0])
+                carried_cache[rec.tuber] = (T_rest, set(), widths.get(target, 0.0))
+                # tubers its mesh already meets where it lies: left out until the TCP has risen by
+                # its width (one beside it is left behind by then, one lying on it is not)
+                W = coal.Transform3s(np.eye(3), np.zeros(3))
+                for j in np.flatnonzero(sphere_hits(*mesh_sphere(meshes[target]), lo, hi)):
+                    if ids[j] != target and self._collide(meshes[target][0], W, meshes[ids[j]][0], ident):
+                        carried_cache[rec.tuber][1].add(ids[j])
+                # the generator does not know the cell: a tuber may lie through a crate wall
+                for cname, box, Tb, _, _ in self.crate:
+                    if self._collide(meshes[target][0], W, box, Tb):
+                        carried_cache[rec.tuber][1].add(cname)
+                self.rest_contacts += len(carried_cache[rec.tuber][1])
+            T_rest, resting, width = carried_cache[rec.tuber]
+            Tk = robot.fk(q[k])
+            W = Tk * T_rest.inverse()
             Tw = coal.Transform3s(W.rotation, W.translation)
+            c0, r = mesh_sphere(meshes[target])
             c = W.rotation @ c0 + W.translation
+            risen = Tk.translation[2] - T_rest.translation[2] >= width or name != "lift"
             for j in np.flatnonzero(sphere_hits(c, r, lo, hi) & present):
-                if ids[j] != target and self._collide(geom, Tw, meshes[ids[j]][0], ident):
+                if ids[j] == target or (ids[j] in resting and not risen):
+                    continue
+                if self._collide(meshes[target][0], Tw, meshes[ids[j]][0], ident):
                     out.append(("carried vs other tuber", name, t))
                     break
             for j in np.flatnonzero(sphere_hits(c, r, clo, chi)):
-                if self._collide(geom, Tw, self.crate[j][1], self.crate[j][2]):
+                if self.crate[j][0] in resting and not risen:
+                    continue
+                if self._collide(meshes[target][0], Tw, self.crate[j][1], self.crate[j][2]):
                     out.append(("carried vs crate", name, t))
                     break
         return out
@@ -436,6 +464,7 @@ def main(argv=None) -> int:
             "robot self/ground", "robot vs other tuber", "robot vs crate", "carried vs other tuber",
             "carried vs crate")))
     row("sequences with any collision", f"{coll_seqs} / {len(seq_s)}")
+    row("carried tuber's rest contacts (gt meshes meeting where it lay)", checker.rest_contacts)
     row("limit violations (validate_trajectory @ 1 kHz)", f"{len(limit_fail)} / {len(seq_s)} sequences")
     row("planning ms per pick, picked: median / p95 / max",
         f"{pct(picked_ms, 50):.1f} / {pct(picked_ms, 95):.1f} / {max(picked_ms, default=float('nan')):.1f}")

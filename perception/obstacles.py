@@ -297,6 +297,63 @@ def tuber_points(det, camera: Camera, depth: np.ndarray, erode: int = 1) -> np.n
     return _pixels_to_base(camera, depth_m, rows[ok], cols[ok])
 
 
+#: Something at least this high above the soil just beyond an end of a tuber's outline may hide
+#: its continuation (a tuber, a leaf or straw lying over it: an occluder is at least as high as
+#: the tuber surface under it; bare soil beyond a real tip is at the soil's height).
+OPEN_END_HEIGHT_M = 0.010
+#: Fraction of the outline ring beyond an end that must be that high for the end to be open.
+OPEN_END_FRACTION = 0.25
+
+
+def open_ends(det, camera: Camera, depth: np.ndarray, plane: SoilPlane | None = None, *, ring_px: int = 3,
+              height: float = OPEN_END_HEIGHT_M, fraction: float = OPEN_END_FRACTION) -> list[np.ndarray]:
+    """Ends of a detection's outline beyond which the tuber may go on unseen: base-frame points
+    (m) at the extreme mask pixels along the image axis, one per open end (0, 1 or 2).
+
+    An end is open when it touches the image border, or when at least ``fraction`` of the
+    ``ring_px`` ring just outside the mask, within 0.3 W of that end along the axis, lies more
+    than ``height`` above the soil ``plane`` (z = 0 without one). Measured on 25 generated
+    scenes (gt masks): the detections whose capsule holds under 60 % of the real tuber (the
+    rest hidden by a neighbour, a leaf or straw) mostly have such an end; those of whole tubers
+    mostly have none (a neighbour touching a tip also opens it: conservative).
+    """
+    _require_extrinsics(camera)
+    depth_m = _depth_m(depth, camera)
+    m = det.instance.full_mask(depth_m.shape, raw=False).astype(np.uint8)
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * ring_px + 1, 2 * ring_px + 1))
+    ring = (cv2.dilate(m, k) > 0) & (m == 0)
+    ax = np.asarray(det.instance.axis, dtype=float)
+    rows, cols = np.nonzero(m)
+    if rows.size == 0:
+        return []
+    s = cols * ax[0] + rows * ax[1]
+    rr, rc = np.nonzero(ring)
+    sr = rc * ax[0] + rr * ax[1]
+    band = 0.3 * float(det.instance.width_px)
+    h, w = depth_m.shape
+    out = []
+    for end, near in ((s.min(), lambda x, e: x < e + band), (s.max(), lambda x, e: x > e - band)):
+        tip = np.abs(s - end) <= 2.0
+        tr, tc = rows[tip], cols[tip]
+        border = bool(np.any((tr <= 0) | (tc <= 0) | (tr >= h - 1) | (tc >= w - 1)))
+        sel = near(sr, end) & np.isfinite(depth_m[rr, rc])
+        raised = 0.0
+        if sel.any():
+            P = _pixels_to_base(camera, depth_m, rr[sel], rc[sel])
+            up = plane.height(P) if plane is not None else P[:, 2]
+            raised = float(np.mean(up > height))
+        if not (border or raised >= fraction):
+            continue
+        ok = np.isfinite(depth_m[tr, tc])
+        if not ok.any():  # no depth at the tip itself: the nearest mask pixels with depth
+            order = np.argsort(np.abs(s - end))
+            order = order[np.isfinite(depth_m[rows[order], cols[order]])][:20]
+            tr, tc, ok = rows[order], cols[order], np.ones(order.size, bool)
+        if ok.any():
+            out.append(np.median(_pixels_to_base(camera, depth_m, tr[ok], tc[ok]), axis=0))
+    return out
+
+
 def fit_capsule(points: np.ndarray, axis: np.ndarray | None = None, width: float | None = None,
                 plane: SoilPlane | None = None, tol: float = POINT_TOLERANCE_M,
                 inflate: float = 0.0, pad: float | None = None) -> tuple[np.ndarray, np.ndarray, float, float]:

@@ -66,7 +66,12 @@ class SequenceConfig(ConfigModel):
     ``obstacle_margin`` (m): clearance of the robot from the other tubers and the clutter (their
     bodies are already fitted around the points seen, with padding; the crate uses
     ``PlanConfig.collision_margin``). ``carry_margin`` (m): clearance of the carried tuber from
-    everything. ``release_clearance`` (m): the carried tuber's bottom is this far above the crate
+    everything, from the lift on. ``max_tuber_length`` (m), ``min_whole_width`` (m): what is
+    carried may be more than was seen — where an end of a tuber's outline may hide its
+    continuation (:func:`perception.obstacles.open_ends`: something raised lies beyond it, or the
+    image border), or where it is thinner than ``min_whole_width`` (a sliver of a tuber, both
+    ends), its carried body is lengthened at that end to ``max_tuber_length`` in all.
+    ``release_clearance`` (m): the carried tuber's bottom is this far above the crate
     floor when it is released. ``return_home``: end at the cell's home posture. ``transfer``: the
     transfer planner's parameters.
     """
@@ -78,6 +83,8 @@ class SequenceConfig(ConfigModel):
     on_top_height: NonNegative = 0.015
     obstacle_margin: NonNegative = 0.0
     carry_margin: NonNegative = 0.005
+    max_tuber_length: NonNegative = 0.30
+    min_whole_width: NonNegative = 0.03
     release_clearance: NonNegative = 0.01
     return_home: bool = True
     transfer: TransferConfig = Field(default_factory=TransferConfig)
@@ -232,6 +239,9 @@ class SequencePlanner:
         self._ompl_ms = 0.0
         self._placed: list[tuple[np.ndarray, float]] = []  # tubers in the crate: (points, radius)
         self._crate_bodies: list[CrateBody] = []
+        self._open: dict[int, list[np.ndarray]] = {}  # detection -> outline ends that may hide more of it
+        self._elevated: set[str] = set()
+        self._bodies: dict[str, tuple] = {}
 
     # --- pieces ----------------------------------------------------------------------------
     def _transfer_waypoints(self, checker, q0, q1, what: str, fingers_in_soil: bool = False) -> np.ndarray:
@@ -275,7 +285,8 @@ class SequencePlanner:
     def _fit_in_crate(self, xy: np.ndarray, R: np.ndarray, body) -> np.ndarray:
         """Drop point ``xy`` (world) moved, if needed, so that the carried body's footprint
         (``body`` = (points (N, 3) in the TCP frame, radius)) lies inside the crate's inner floor
-        with 1 cm to spare; unchanged when it fits already or cannot fit at all."""
+        with 1 cm to spare; unchanged when it fits already or cannot fit at all
+        (:meth:`_fits_in_crate` tells)."""
         if body is None:
             return xy
         pts, radius = body
@@ -292,6 +303,18 @@ class SequencePlanner:
             shift[a] = max(0.0, -half[a] - lo[a]) - max(0.0, hi[a] - half[a])
         moved = c[:2] + shift
         return (M.rotation @ np.array([moved[0], moved[1], 0.0]) + M.translation)[:2]
+
+    def _fits_in_crate(self, xy: np.ndarray, R: np.ndarray, body) -> bool:
+        """Whether the carried body's footprint at drop point ``xy`` with tool rotation ``R``
+        lies over the crate's inner floor (a body hanging out over a wall would be released
+        half outside the crate, even where it clears the wall's top)."""
+        if body is None:
+            return True
+        pts, radius = _world_points(body, pin.SE3(R, np.array([xy[0], xy[1], 0.0])))
+        M = self.cell.crate_pose()
+        local = (pts - M.translation) @ M.rotation  # body points in the crate frame
+        half = np.asarray(self.cell.crate.inner_size[:2]) / 2
+        return bool(np.all(np.abs(_densify(local)[:, :2]) + radius <= half + 1e-9))
 
     def _stack_top(self, body, R: np.ndarray, drop_xy: np.ndarray) -> float:
         """Highest top (m, world z) of the tubers already in the crate under the carried body's
@@ -333,6 +356,10 @@ class SequencePlanner:
                 if n_rot // 2 != group:
                     continue
                 drop = self._fit_in_crate(drop0[:2], R, body)
+                if not self._fits_in_crate(drop, R, body):
+                    last = PlanningError(f"the tuber ({_body_length(body) * 1e3:.0f} mm as carried) does not fit "
+                                         f"in the crate turned this way at drop point {k}")
+                    continue
                 # on top of the tubers already there: release with the carried body clear of them
                 top = self._stack_top(body, R, drop)
                 rz = max(release_z, top + carried_height + self.config.release_clearance)
@@ -389,6 +416,9 @@ class SequencePlanner:
         others = [o for o in obstacles if not (o.kind == "tuber" and o.detection_index is not None)]
         q0 = validate_start(robot, self.q_home if q_start is None else q_start)
         self._setup_scene(tubers, others)
+        self._open = self._open_ends(detections, dets, depth)
+        self._elevated = {_tuber_name(i) for i in tubers  # tubers lying on something (see top_first)
+                          if i < len(dets) and _elevation(dets[i], self.cell.ground_z) > cfg.on_top_height}
         self._placed = []
         self._crate_bodies = list(crate)
         with self.checker.batch():
@@ -453,6 +483,56 @@ class SequencePlanner:
                             obstacles=list(obstacles), timing_ms=timing, validation=report,
                             crate=list(self._crate_bodies))
 
+    def _open_ends(self, result, dets, depth) -> dict[int, list[np.ndarray]]:
+        """Per detection index, the base-frame end points of its outline that may hide more of
+        it (none known without the depth image and the camera)."""
+        camera = getattr(result, "camera", None)
+        if depth is None or camera is None or not getattr(camera, "has_extrinsics", False):
+            return {}
+        from perception.obstacles import SoilPlane, open_ends
+
+        plane = SoilPlane(np.array([0.0, 0.0, 1.0]), float(self.cell.ground_z))
+        return {i: open_ends(d, camera, depth, plane) for i, d in enumerate(dets)
+                if getattr(d, "instance", None) is not None}
+
+    def _carried_obstacle(self, i: int, obstacle, det):
+        """The body carried from the lift on: tuber ``i``'s obstacle, lengthened to
+        ``max_tuber_length`` at each end that may hide more of it (see :class:`SequenceConfig`).
+        Each end moves horizontally (keeping its height: the hidden part lies on the soil like the
+        rest), and the radius grows by the old segment's distance from the new one, so the new
+        capsule holds the old one."""
+        import dataclasses
+
+        cfg = self.config
+        if obstacle is None or obstacle.shape != "capsule":
+            return obstacle
+        p0, p1 = obstacle.segment()
+        grow = cfg.max_tuber_length - (obstacle.length + 2 * obstacle.radius)
+        if grow <= 0:
+            return obstacle
+        ext = [False, False]
+        if det.width_m is not None and det.width_m < cfg.min_whole_width:
+            ext = [True, True]
+        for e in self._open.get(i, []):
+            ext[int(np.linalg.norm(e - p1) < np.linalg.norm(e - p0))] = True
+        if not any(ext):
+            return obstacle
+        # what is hidden lies on, in or under the soil like the rest: lengthen horizontally
+        h = np.array([obstacle.axis[0], obstacle.axis[1], 0.0])
+        if np.linalg.norm(h) < 1e-6:  # standing on end: nothing to lengthen along the soil
+            return obstacle
+        h /= np.linalg.norm(h)
+        q0, q1 = p0 - h * grow * ext[0], p1 + h * grow * ext[1]
+        d = q1 - q0
+        length = float(np.linalg.norm(d))
+
+        def off(p):  # distance of p from the segment q0-q1
+            u = np.clip((p - q0) @ d / (length * length), 0.0, 1.0)
+            return float(np.linalg.norm(p - q0 - u * d))
+
+        return dataclasses.replace(obstacle, centre=(q0 + q1) / 2, axis=d / length, length=length,
+                                   radius=obstacle.radius + max(off(p0), off(p1)))
+
     def _obstacles(self, result, depth) -> list:
         from perception.obstacles import scene_obstacles
 
@@ -469,12 +549,13 @@ class SequencePlanner:
                     self.checker.remove_object(name)
             for name in self.checker.attached:
                 self.checker.detach(name)
+            self._bodies = {}  # scene object name -> (coal geometry, world pose): tubers and clutter
             for i, o in tubers.items():
-                geom, M = o.geometry()
-                self.checker.add_object(_tuber_name(i), geom, M, margin=m)
+                self._bodies[_tuber_name(i)] = o.geometry()
             for o in others:
-                geom, M = o.geometry()
-                self.checker.add_object(f"clutter:{o.name}", geom, M, margin=m)
+                self._bodies[f"clutter:{o.name}"] = o.geometry()
+            for name, (geom, M) in self._bodies.items():
+                self.checker.add_object(name, geom, M, margin=m)
 
     def _next(self, todo: list[int], dets, q_now: np.ndarray) -> int:
         """"nearest": the tuber whose nominal top-down pre-grasp is the shortest move from q_now."""
@@ -536,6 +617,7 @@ class SequencePlanner:
         timing["pick"] = (time.perf_counter() - t) * 1e3
         t = time.perf_counter()
         T_grasp = plan.poses["grasp"]
+        obstacle = self._carried_obstacle(i, obstacle, det)  # from here on: what is carried
         carried = 2 * (obstacle.radius if obstacle is not None and obstacle.shape == "capsule"
                        else (det.width_m or 0.05) / 2)
         body = None  # the carried body's footprint in the TCP frame, for fitting it in the crate
@@ -547,6 +629,7 @@ class SequencePlanner:
                 body = (np.asarray(obstacle.points) @ to_tcp.rotation.T + to_tcp.translation, 0.0)
             # with the tool z pointing down at the crate, the body's lowest point is this far below the TCP
             carried = float(np.max(body[0][:, 2]) + body[1])
+        stage = "lift"
         try:
             with checker.batch():
                 checker.remove_object(name)
@@ -554,6 +637,10 @@ class SequencePlanner:
                     geom, M = obstacle.geometry()
                     checker.attach(name, geom, T_grasp.inverse() * M, margin=self.config.carry_margin,
                                    object_margin=self.config.carry_margin)
+            stage = "lift"
+            if obstacle is not None:
+                self._check_carried_lift(plan, name, T_grasp.inverse() * M)
+            stage = "place"
             # drop points where the crate is lowest first (an empty spot before one on top of a
             # tuber), in grid order among equals
             n = self.cell.n_places
@@ -608,7 +695,7 @@ class SequencePlanner:
                 checker.detach(name)
                 checker.remove_object(f"placed:{i}")
             self._restore(i, tubers)
-            rec.reason = f"place: {type(exc).__name__}: {exc}"
+            rec.reason = f"{stage}: {type(exc).__name__}: {exc}"
             rec.timing_ms = {**timing, "place": (time.perf_counter() - t) * 1e3}
             return rec, [], [], q_now
         timing["place"] = (time.perf_counter() - t) * 1e3
@@ -620,6 +707,57 @@ class SequencePlanner:
         rec.transfers = dict(self._transfers)
         rec.timing_ms = timing
         return rec, pieces, events, retreat.q_end
+
+    def _check_carried_lift(self, plan: PickPlan, name: str, tcp_T_body: pin.SE3) -> None:
+        """The pick's lift with the tuber in the hand (attached already as ``name``, its body at
+        ``tcp_T_body``): its body keeps ``carry_margin`` from the other tubers, the clutter, the
+        crate and what is in it — except from the tubers and clutter it touches where it lies
+        (within twice ``carry_margin``), and from the soil it comes out of: a tuber lying there lies on
+        the soil or on what it touches, and the straight lift up leaves what lies beside it or
+        under it. A touching tuber that itself lies on something (its bottom, the visible top
+        minus its width, more than ``on_top_height`` above the soil: the ``top_first`` rule)
+        would be lifted with it. Raises PlanningError (the retry at the end finds that one gone
+        when it was picked). The robot's own links were checked along the lift by the picker."""
+        import coal
+
+        cfg = self.config
+        lift = next(p for n, p in plan.trajectory.pieces if n == "lift")
+        geom = self.checker.geom_model.geometryObjects[
+            self.checker.geom_model.getGeometryId(f"attached:{name}")].geometry
+        T0 = self.robot.fk(lift.q_start) * tcp_T_body
+        rise = self.robot.fk(lift.q_end).translation - self.robot.fk(lift.q_start).translation
+        length = float(np.linalg.norm(rise))
+        req, res = coal.DistanceRequest(), coal.DistanceResult()
+
+        def distance(h: float, g2, M2: pin.SE3) -> float:
+            p = T0.translation + rise * (h / max(length, 1e-12))
+            res.clear()
+            return float(coal.distance(geom, coal.Transform3s(T0.rotation, p), g2,
+                                       coal.Transform3s(M2.rotation, M2.translation), req, res))
+
+        present = set(self.checker.objects)
+        scene = {n: b for n, b in self._bodies.items() if n in present}
+        touching = {n for n, (g2, M2) in scene.items() if distance(0.0, g2, M2) < 2 * cfg.carry_margin}
+        on_it = sorted(touching & self._elevated)
+        if on_it:
+            raise PlanningError(f"{on_it[0]} lies on it (it would be lifted with it)")
+        others = [(n, b) for n, b in scene.items() if n not in touching]
+        others += [(n, (coal.Box(*size), M)) for n, size, M in self.cell.crate_boxes()]
+        others += [(f"crate_content:{j}", (cb.geometry, cb.pose)) for j, cb in enumerate(self._crate_bodies)]
+        # The lift is a straight TCP line (within line_tolerance, 0.5 mm; orientation held), so
+        # the body translates along ``rise``: conservative advancement by hand (coal's distance
+        # is 1-Lipschitz in a translation; no coal call takes a swept translation of a capsule
+        # against a mesh or hull): steps of d - margin/2 keep it ≥ margin/2 in between.
+        for n, (g2, M2) in others:
+            h = 0.0
+            while True:
+                d = distance(h, g2, M2)
+                if d < cfg.carry_margin:
+                    raise PlanningError(f"the carried tuber meets {n} {h * 1e3:.0f} mm up the lift "
+                                        f"({d * 1e3:+.1f} mm)")
+                if h >= length:
+                    break
+                h = min(length, h + d - 0.5 * cfg.carry_margin)
 
     def _restore(self, i: int, tubers: dict) -> None:
         """Put tuber ``i`` back as a plain obstacle (after a failed try)."""
@@ -650,6 +788,12 @@ def _world_points(body, T: pin.SE3) -> tuple[np.ndarray, float]:
     world, radius)."""
     pts, radius = body
     return np.asarray(pts) @ T.rotation.T + T.translation, float(radius)
+
+
+def _body_length(body) -> float:
+    """Overall length (m) of a carried body (points in the TCP frame, radius)."""
+    pts, radius = body
+    return float(np.max(np.linalg.norm(pts[:, None] - pts[None], axis=2)) + 2 * radius)
 
 
 def _densify(pts: np.ndarray, n: int = 12) -> np.ndarray:

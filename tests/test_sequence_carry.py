@@ -1,0 +1,156 @@
+"""What a pick sequence carries (sp_motion.sequence): the lift with the tuber in the hand leaves a
+neighbour lying beside it and refuses one lying on it; the carried body is lengthened where the
+tuber's outline may hide more of it (perception.obstacles.open_ends); a body that does not fit
+the crate is never released half outside it."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import coal
+import numpy as np
+import pytest
+
+from perception.camera import Camera
+from perception.obstacles import Obstacle, SoilPlane, open_ends, scene_obstacles
+from perception.scenes.io import DEMO_SCENE, load_scene
+from sp_motion.pipeline import perceive
+from sp_motion.sequence import SequenceConfig, SequencePlanner
+
+GROUND = SoilPlane(np.array([0.0, 0.0, 1.0]), 0.0)
+
+
+@pytest.fixture(scope="module")
+def demo():
+    data = load_scene(DEMO_SCENE)
+    cam = Camera.from_yaml(data.camera_path)
+    result = perceive(data.rgb, data.depth_m, cam, mask=data.mask)
+    tubers = {o.detection_index: o for o in scene_obstacles(result, data.depth_m) if o.kind == "tuber"}
+    return data, result, tubers
+
+
+@pytest.fixture(scope="module")
+def alone(demo):
+    """(detection, its capsule as detection 0) of a demo tuber the planner picks lying alone."""
+    _, result, tubers = demo
+    planner = SequencePlanner("fr3", "fr3_bed", SequenceConfig(retry_skipped=False))
+    for i, det in enumerate(result.detections):
+        if i not in tubers:
+            continue
+        ob = dataclasses.replace(tubers[i], name="tuber_0", detection_index=0)
+        if planner.plan([det], obstacles=[ob]).picked:
+            return det, ob
+    pytest.fail("no demo tuber is picked when it lies alone")
+
+
+def _end_to_end(ob: Obstacle, overlap: float = 0.004) -> Obstacle:
+    """A 5 cm tuber lying on in line with ``ob``, its cap ``overlap`` into ``ob``'s."""
+    _, p1 = ob.segment()
+    c = p1 + ob.axis * (2 * ob.radius - overlap + 0.025)
+    return Obstacle("tuber_1", "tuber", "capsule", centre=c, axis=ob.axis, length=0.05, radius=ob.radius,
+                    detection_index=1)
+
+
+def _neighbour_detection(det, lift: float):
+    """``det`` as a second detection whose grasp lies outside the pick region (never picked
+    itself) and whose visible top is ``lift`` m higher (elevated: lying on something)."""
+    far = dataclasses.replace(det.grasp, point=np.array([0.9, 0.9, det.grasp.point[2]]))
+    return dataclasses.replace(det, grasp=far, point_base=det.point_base + np.array([0.0, 0.0, lift]))
+
+
+def _distance(a: Obstacle, b: Obstacle) -> float:
+    (ga, Ma), (gb, Mb) = a.geometry(), b.geometry()
+    return coal.distance(ga, coal.Transform3s(Ma.rotation, Ma.translation), gb,
+                         coal.Transform3s(Mb.rotation, Mb.translation), coal.DistanceRequest(), coal.DistanceResult())
+
+
+def test_the_lift_leaves_a_neighbour_beside_it_and_refuses_one_lying_on_it(alone):
+    det, ob = alone
+    other = _end_to_end(ob)
+    assert _distance(ob, other) < 0  # they meet where they lie: a plain check would refuse the lift
+    cfg = SequenceConfig(order="score", retry_skipped=False)
+    beside = SequencePlanner("fr3", "fr3_bed", cfg).plan([det, _neighbour_detection(det, 0.0)], obstacles=[ob, other])
+    rec = next(p for p in beside.picks if p.tuber == 0)
+    assert rec.status == "picked", rec.reason
+    on_top = SequencePlanner("fr3", "fr3_bed", cfg).plan([det, _neighbour_detection(det, 0.05)],
+                                                         obstacles=[ob, other])
+    rec = next(p for p in on_top.picks if p.tuber == 0)
+    assert rec.status == "skipped" and "tuber:1 lies on it" in rec.reason, rec.reason
+    assert rec.reason.startswith("lift:")
+
+
+def test_the_lift_refuses_a_neighbour_it_would_rise_into(alone):
+    """A small tuber 2 cm above one end of the target, clear of it and of the hand (which holds
+    the target's middle), resting on something beside it: the straight lift would carry the
+    target's end into it."""
+    det, ob = alone
+    _, p1 = ob.segment()
+    over = Obstacle("tuber_1", "tuber", "capsule", centre=p1 + np.array([0.0, 0.0, ob.radius + 0.02 + 0.01]),
+                    axis=ob.axis, length=0.01, radius=0.01, detection_index=1)
+    assert _distance(ob, over) > 0.015  # apart where they lie
+    cfg = SequenceConfig(order="score", retry_skipped=False)
+    sp = SequencePlanner("fr3", "fr3_bed", cfg).plan([det, _neighbour_detection(det, 0.0)], obstacles=[ob, over])
+    rec = next(p for p in sp.picks if p.tuber == 0)
+    assert rec.status == "skipped" and "the carried tuber meets tuber:1" in rec.reason, rec.reason
+
+
+def test_open_ends_see_what_lies_beyond_an_end(demo, alone):
+    """Raise the depth just beyond one end of a tuber's outline (something 3 cm high lying
+    there): that end becomes open and the carried body is lengthened there, holding the seen one."""
+    data, result, _ = demo
+    det, ob = alone
+    cam = result.camera
+    before = open_ends(det, cam, data.depth_m, GROUND)
+    m = det.instance.full_mask(data.depth_m.shape)
+    rows, cols = np.nonzero(m)
+    ax = np.asarray(det.instance.axis, float)
+    s = cols * ax[0] + rows * ax[1]
+
+    def at(k):  # (pixel, base-frame point) of mask pixel k
+        px = np.array([cols[k], rows[k]], float)
+        return px, cam.to_base(cam.deproject(px[None], np.array([data.depth_m[rows[k], cols[k]]])))[0]
+
+    # an end not open already (the other way along the axis from it is the outside)
+    ends = [(at(int(np.argmax(s))), 1.0), (at(int(np.argmin(s))), -1.0)]
+    (tip, end3d), sign = next(e for e in ends if all(np.linalg.norm(b - e[0][1]) > 0.02 for b in before))
+    r = 0.5 * det.instance.width_px
+    vv, uu = np.mgrid[0:m.shape[0], 0:m.shape[1]]
+    blob = (np.hypot(uu - (tip[0] + sign * ax[0] * r), vv - (tip[1] + sign * ax[1] * r)) < 1.2 * r) & ~m
+    depth = data.depth_m.copy()
+    depth[blob] -= 0.03  # something about 3 cm high lying beyond that end
+    after = open_ends(det, cam, depth, GROUND)
+    assert len(after) == len(before) + 1
+    new = min(after, key=lambda e: np.linalg.norm(e - end3d))
+    assert np.linalg.norm(new - end3d) < 0.02
+
+    cfg = SequenceConfig(max_tuber_length=ob.length + 2 * ob.radius + 0.04)
+    planner = SequencePlanner("fr3", "fr3_bed", cfg)
+    planner._open = {0: [new]}
+    carried = planner._carried_obstacle(0, ob, det)
+    assert carried.length == pytest.approx(ob.length + 0.04, abs=0.005)
+    assert carried.radius >= ob.radius
+    # it holds the seen capsule, and it grew at the open end only
+    pts = np.array([ob.centre + t * ob.axis for t in np.linspace(-ob.length / 2, ob.length / 2, 11)])
+    assert np.all(carried.distance_to_axis(pts) <= carried.radius - ob.radius + 1e-9)
+    q0, q1 = carried.segment()
+    p0, p1 = ob.segment()
+    near_new = p1 if np.linalg.norm(new - p1) < np.linalg.norm(new - p0) else p0
+    far_old = p0 if near_new is p1 else p1
+    assert min(np.linalg.norm(q - far_old) for q in (q0, q1)) < 0.005
+    assert min(np.linalg.norm(q - near_new) for q in (q0, q1)) > 0.035
+    # without an open end (and wide enough to be a whole tuber) nothing changes
+    planner._open = {}
+    assert planner._carried_obstacle(0, ob, det) is ob
+
+
+def test_a_sliver_is_carried_as_a_whole_tuber_and_skipped_when_that_cannot_fit(alone):
+    """A detection thinner than a whole tuber is lengthened at both ends; one too long for the
+    crate is skipped with its reason, never released hanging out over a wall."""
+    det, ob = alone
+    thin = dataclasses.replace(det, width_m=0.02)
+    sp = SequencePlanner("fr3", "fr3_bed", SequenceConfig(max_tuber_length=0.6, retry_skipped=False)).plan(
+        [thin], obstacles=[ob])
+    rec = sp.picks[0]
+    assert rec.status == "skipped" and "does not fit in the crate" in rec.reason, rec.reason
+    fits = SequencePlanner("fr3", "fr3_bed", SequenceConfig(max_tuber_length=0.0)).plan([thin], obstacles=[ob])
+    assert fits.picks[0].status == "picked", fits.picks[0].reason
