@@ -287,6 +287,10 @@ class CollisionChecker:
         self._attached_object_margin: dict[str, float | None] = {}
         self._lever_cache: dict[int, np.ndarray] = {}  # geom id -> its lever arms (nv,)
         self._slot_info: dict[int, tuple] = {}  # geom id -> _describe_slot (dropped when the slot changes)
+        self._tcp_T: dict[int, pin.SE3] | None = None  # see _tcp_rigid
+        self.geom_data = None  # pinocchio's collision data (see _new_collision_data)
+        self._structural = True  # a slot was added or given another geometry since it was built
+        self._pair_index: dict[tuple[int, int], int] = {}
         self._data = None
         self._chain_cache: dict[int, np.ndarray] = {}  # joint -> mask of the joints moving it
         self._defer, self._dirty = 0, False  # see batch()
@@ -314,24 +318,65 @@ class CollisionChecker:
                 self._rebuild()
 
     def _rebuild(self) -> None:
-        """Pair tables and pinocchio's collision data for the current pairs. Called after every
-        scene change (a pick sequence makes ~6 per pick), so it is vectorised: ~0.3 ms for ~370
-        pairs, most of it pinocchio's GeometryData (the distance functors hold pointers to the
-        geometries, which a reused slot replaces: they are built anew)."""
+        """The pair tables after a scene change (a pick sequence makes ~6 per pick).
+
+        pinocchio's collision data (one GJK functor per pair, holding pointers to the two
+        geometries) is built anew only when it must be: a new geometry slot, a slot given a
+        different geometry, or a pair it does not hold. Otherwise (an object re-added with the
+        same shape, elsewhere or with other allowed links; one removed; a detach) only the
+        tables over its pairs change: which pairs are live, their margins, the soil-mode masks,
+        the lever-arm weights and the broad phase (~0.15 ms instead of ~0.6 ms). A pair that is
+        not live is never computed and reads +inf, exactly like an absent one."""
         if self._defer:
             self._dirty = True
             return
         self._dirty = False
+        if (self._structural or self.geom_data is None
+                or any(p not in self._pair_index for p in self._pair_margin)):
+            self._new_collision_data()
+        pairs = self._pairs
+        live = np.fromiter((p in self._pair_margin for p in pairs), dtype=bool, count=len(pairs))
+        self._pair_margins = np.fromiter((self._pair_margin.get(p, 0.0) for p in pairs), dtype=float,
+                                         count=len(pairs))
+        self._live = live
+        ij = self._pair_ij
+        # finger-vs-ground pairs: "strict" (ground + margin) or "soil" (deeper floor, no margin)
+        fingers = np.array(sorted(set(self._finger_geoms) | self._attached_ids()), dtype=int)
+        ground = np.array(self._objects.get("ground", ([], 0))[0], dtype=int)
+        floor = np.array(self._objects.get("soil_floor", ([], 0))[0], dtype=int)
+
+        def between(a: np.ndarray, b: np.ndarray) -> list[int]:
+            i, j = ij[:, 0], ij[:, 1]
+            hit = (np.isin(i, a) & np.isin(j, b)) | (np.isin(j, a) & np.isin(i, b))
+            return np.flatnonzero(hit & live).tolist()
+
+        self._strict_pairs = between(fingers, ground)
+        self._soil_pairs = between(fingers, floor)
+        self._pair_weights = self._weights()
+        self._active_mask = {}
+        for soil in (False, True):
+            mask = live.copy()
+            mask[self._soil_pairs if not soil else self._strict_pairs] = False
+            self._active_mask[soil] = mask
+        self._recent: dict = {}  # (q bytes, mode) -> distances of every pair (see _distances)
+        self._recent_bounds: dict = {}  # the same for _bounds
+        self._tcp_pairs = None  # see tcp_contacts
+        self._broad = None  # see _broad_table
+        self._mode = None
+        self._set_mode(False)
+
+    def _new_collision_data(self) -> None:
+        """pinocchio's pairs and collision data: the live pairs and every pair a moving geometry
+        (a link, a carried object) could form with a scene object, so that re-adding an object
+        with other allowed links or margins needs no new data."""
         gm = self.geom_model
-        if self._pair_margin:
-            ij = np.array(list(self._pair_margin), dtype=int)
-            margins = np.fromiter(self._pair_margin.values(), dtype=float, count=len(ij))
-            order = np.lexsort((ij[:, 1], ij[:, 0]))  # sorted (i, j), as pinocchio lists them
-            ij, margins = ij[order], margins[order]
-        else:
-            ij, margins = np.zeros((0, 2), dtype=int), np.zeros(0)
+        objects = sorted({j for ids, _ in self._objects.values() for j in ids})
+        movers = list(self._moving) + [i for i, _ in self._attached.values()]
+        extra = {(min(a, b), max(a, b)) for a in movers for b in objects if a != b}
+        ij = np.array(sorted(set(self._pair_margin) | extra), dtype=int).reshape(-1, 2)
         self._pair_ij = ij
         self._pairs = list(map(tuple, ij.tolist()))
+        self._pair_index = {p: k for k, p in enumerate(self._pairs)}
         # one call instead of one per pair; pinocchio lists an upper-triangular map row by row,
         # i.e. in the same (i, j) order as self._pairs (checked below)
         n_geoms = len(gm.geometryObjects)
@@ -343,9 +388,10 @@ class CollisionChecker:
                                   or (gm.collisionPairs[-1].first, gm.collisionPairs[-1].second) != self._pairs[-1]):
             raise RuntimeError("pinocchio's collision pair order differs from the checker's")  # pragma: no cover
         self.geom_data = pin.GeometryData(gm)
-        if getattr(self, "_data", None) is None:
+        if self._data is None:
             self._data = self.robot.model.createData()
-        # (only distances are computed: the collision requests' margins are never read)
+        # (only distances are computed, pair by pair: pinocchio's activation flags and the
+        # collision requests are never read)
         # coal's GJK starts from the support vertex where the pair's previous run ended (its
         # solver keeps it even under DefaultGuess), and pinocchio writes each result's guess back
         # into the request: answers then differ by up to GJK's tolerance (observed 0.9 µm) with
@@ -353,32 +399,7 @@ class CollisionChecker:
         # guess (_reset_guess; the requests are switched to the cached guess there, as needed).
         self._dist_requests = self.geom_data.distanceRequests  # (indexing gives the element itself)
         self._guess_mode_set = np.zeros(len(ij), dtype=bool)
-        # finger-vs-ground pairs: "strict" (ground + margin) or "soil" (deeper floor, no margin)
-        fingers = np.array(sorted(set(self._finger_geoms) | self._attached_ids()), dtype=int)
-        ground = np.array(self._objects.get("ground", ([], 0))[0], dtype=int)
-        floor = np.array(self._objects.get("soil_floor", ([], 0))[0], dtype=int)
-
-        def between(a: np.ndarray, b: np.ndarray) -> list[int]:
-            i, j = ij[:, 0], ij[:, 1]
-            hit = (np.isin(i, a) & np.isin(j, b)) | (np.isin(j, a) & np.isin(i, b))
-            return np.flatnonzero(hit).tolist()
-
-        self._strict_pairs = between(fingers, ground)
-        self._soil_pairs = between(fingers, floor)
-        self._pair_margins = margins
-        self._pair_weights = self._weights()
-        n = len(self._pairs)
-        self._active_mask = {}
-        for soil in (False, True):
-            mask = np.ones(n, dtype=bool)
-            mask[self._soil_pairs if not soil else self._strict_pairs] = False
-            self._active_mask[soil] = mask
-        self._recent: dict = {}  # (q bytes, mode) -> distances of every pair (see _distances)
-        self._recent_bounds: dict = {}  # the same for _bounds
-        self._tcp_pairs = None  # see tcp_contacts
-        self._broad = None  # see _broad_table
-        self._mode = None
-        self._set_mode(False)
+        self._structural = False
 
     def _reset_guess(self, k: int) -> None:
         """Restart pair ``k``'s GJK from the fixed guess (see _rebuild)."""
@@ -441,14 +462,8 @@ class CollisionChecker:
         return (row, "box", box) if box is not None else (row, "none", ())
 
     def _set_mode(self, fingers_in_soil: bool) -> None:
-        if self._mode is fingers_in_soil:
-            return
-        on, off = ((self._soil_pairs, self._strict_pairs) if fingers_in_soil
-                   else (self._strict_pairs, self._soil_pairs))
-        for k in on:
-            self.geom_data.activateCollisionPair(k)
-        for k in off:
-            self.geom_data.deactivateCollisionPair(k)
+        """Which finger-vs-ground pairs count (see _active_mask): the strict ground or the soil
+        floor."""
         self._mode = fingers_in_soil
 
     def _add_static(self, name: str, geometry, placement: pin.SE3) -> int:
@@ -463,12 +478,24 @@ class CollisionChecker:
             if any(i in ids for ids, _ in self._objects.values()) or i in self._attached_ids():
                 raise InputError(f"a collision object named {name!r} already exists")
             go = gm.geometryObjects[i]
-            go.geometry, go.parentJoint, go.parentFrame, go.placement = geometry, joint, frame, placement
+            old = go.geometry
+            # the same shape again (a tuber re-added, a body moved): keep the object the
+            # collision data points to; only a different shape or joint needs new data
+            same = type(old) is type(geometry) and int(go.parentJoint) == int(joint)
+            if same:  # (coal's == also compares the cached local AABBs: have both computed)
+                old.computeLocalAABB()
+                geometry.computeLocalAABB()
+                same = bool(old == geometry)
+            if not same:
+                go.geometry = geometry
+                self._structural = True
+            go.parentJoint, go.parentFrame, go.placement = joint, frame, placement
             self._lever_cache.pop(i, None)
             self._slot_info.pop(i, None)
             return i
         i = gm.addGeometryObject(pin.GeometryObject(name, joint, frame, placement, geometry))
         self._slot_info.pop(i, None)
+        self._structural = True
         return i
 
     def _attached_ids(self) -> set[int]:
@@ -629,7 +656,8 @@ class CollisionChecker:
 
     @property
     def n_pairs(self) -> int:
-        return len(self._pairs)
+        """Number of pairs checked (the collision data may hold more, not live)."""
+        return int(np.count_nonzero(self._live))
 
     # --- queries at one configuration ---------------------------------------------------------
     def in_collision(self, q, fingers_in_soil: bool = False) -> bool:
@@ -854,18 +882,22 @@ class CollisionChecker:
         solution of that pose. A cheap pre-filter, never a replacement for the full check."""
         if self._tcp_pairs is None:
             self._tcp_pairs = self._tcp_pair_table()
-        pairs, ks, a_ids, b_ids, ca, ra, cb, rb = self._tcp_pairs
-        if not pairs:
+        ks, a_ids, b_ids, ca, ra, lo, hi = self._tcp_pairs
+        if not len(ks):
             return []
         gos = self.geom_model.geometryObjects
-        # broad phase: bounding spheres (a TCP-rigid geometry's centre moved with the pose)
+        # broad phase: a TCP-rigid geometry's bounding sphere (moved with the pose) against the
+        # object's world AABB; every pair it keeps gets the exact distance, so the answer is that
+        # of computing them all
         c = ca @ T_tcp.rotation.T + T_tcp.translation
-        gap = np.linalg.norm(c - cb, axis=1) - ra - rb
+        g = np.maximum(np.maximum(lo - c, c - hi), 0.0)
+        gap = np.sqrt(np.einsum("ij,ij->i", g, g)) - ra
         req = coal.DistanceRequest()
         out = []
-        for n in np.flatnonzero(gap - DISTANCE_TOL < self._pair_margins[ks] - slack):
-            k, a, b, tcp_T_a = pairs[n]
-            Ma = T_tcp * tcp_T_a
+        tcp_T = self._tcp_rigid()
+        for n in np.flatnonzero(~(gap - DISTANCE_TOL >= self._pair_margins[ks] - slack)).tolist():
+            k, a, b = int(ks[n]), int(a_ids[n]), int(b_ids[n])
+            Ma = T_tcp * tcp_T[a]
             Mb = gos[b].placement
             res = coal.DistanceResult()
             d = coal.distance(gos[a].geometry, coal.Transform3s(Ma.rotation, Ma.translation),
@@ -874,36 +906,45 @@ class CollisionChecker:
                 out.append(Contact(gos[a].name, gos[b].name, float(d), self._link_name(a), self._link_name(b)))
         return sorted(out, key=lambda c: c.distance)
 
-    def _tcp_pair_table(self):
-        """The pairs :meth:`tcp_contacts` checks, with bounding spheres for its broad phase:
-        (pairs [(pair index, TCP-rigid geometry, static object geometry, tcp_T_geometry)], pair
-        indices, geometry ids a / b, sphere centres of a in the TCP frame, radii of a, world
-        sphere centres of b, radii of b)."""
-        robot = self.robot
-        frame = robot.model.frames[robot.tcp_frame_id]
-        gos = self.geom_model.geometryObjects
-        statics = {j for name, (ids, _) in self._objects.items() if name not in ("ground", "soil_floor")
-                   for j in ids}
-        tcp_T = {i: frame.placement.inverse() * gos[i].placement for i in range(len(self._link_of))
-                 if gos[i].parentJoint == frame.parentJoint and i in self._moving}
-        pairs = []
-        for k, (i, j) in enumerate(self._pairs):
-            for a, b in ((i, j), (j, i)):
-                if a in tcp_T and b in statics:
-                    pairs.append((k, a, b, tcp_T[a]))
-        ca, ra, cb, rb = [], [], [], []
-        sphere = self._sphere
+    def _tcp_rigid(self) -> dict[int, pin.SE3]:
+        """The robot geometries on the TCP's joint (hand, fingers): id -> tcp_T_geometry."""
+        if self._tcp_T is None:
+            robot = self.robot
+            frame = robot.model.frames[robot.tcp_frame_id]
+            gos = self.geom_model.geometryObjects
+            self._tcp_T = {i: frame.placement.inverse() * gos[i].placement for i in range(len(self._link_of))
+                           if gos[i].parentJoint == frame.parentJoint and i in self._moving}
+        return self._tcp_T
 
-        for _, a, b, T in pairs:
-            c, r = sphere(gos[a].geometry)
-            ca.append(T.act(c))
-            ra.append(r)
-            c, r = sphere(gos[b].geometry)
-            cb.append(gos[b].placement.act(c))
-            rb.append(r)
-        ks = np.array([p[0] for p in pairs], dtype=int)
-        return (pairs, ks, np.array([p[1] for p in pairs], dtype=int), np.array([p[2] for p in pairs], dtype=int),
-                np.array(ca).reshape(-1, 3), np.array(ra), np.array(cb).reshape(-1, 3), np.array(rb))
+    def _tcp_pair_table(self):
+        """The pairs :meth:`tcp_contacts` checks (in pair order), with what its broad phase needs:
+        (pair indices, TCP-rigid geometry ids, static object ids, sphere centres of the former
+        in the TCP frame, their radii, world AABBs lo / hi of the objects (unbounded: ±inf))."""
+        gos = self.geom_model.geometryObjects
+        statics = np.array(sorted({j for name, (ids, _) in self._objects.items()
+                                   if name not in ("ground", "soil_floor") for j in ids}), dtype=int)
+        tcp_T = self._tcp_rigid()
+        rigid = np.array(sorted(tcp_T), dtype=int)
+        i, j = self._pair_ij[:, 0], self._pair_ij[:, 1]
+        fwd = np.isin(i, rigid) & np.isin(j, statics)
+        rev = np.isin(j, rigid) & np.isin(i, statics)
+        ks = np.flatnonzero((fwd | rev) & self._live)
+        a_ids = np.where(fwd[ks], i[ks], j[ks])
+        b_ids = np.where(fwd[ks], j[ks], i[ks])
+        centre, radius = {}, {}
+        for a in rigid.tolist():
+            c, r = self._sphere(gos[a].geometry)
+            centre[a], radius[a] = tcp_T[a].act(c), r
+        ca = np.array([centre[a] for a in a_ids.tolist()], dtype=float).reshape(-1, 3)
+        ra = np.array([radius[a] for a in a_ids.tolist()], dtype=float)
+        lo, hi = np.full((len(ks), 3), -np.inf), np.full((len(ks), 3), np.inf)
+        for n, b in enumerate(b_ids.tolist()):
+            info = self._slot_info.get(b)
+            if info is None:
+                info = self._slot_info[b] = self._describe_slot(b)
+            if info[1] == "box":
+                lo[n], hi[n] = info[2]
+        return ks, a_ids, b_ids, ca, ra, lo, hi
 
     # --- motions --------------------------------------------------------------------------------
     def swept_bound(self, q0, q1) -> float:

@@ -337,3 +337,53 @@ def test_broad_phase_leaves_motion_checks_unchanged(monkeypatch):
     c._recent_bounds.clear()
     assert answers() == with_broad
     assert any(a is None for a in with_broad) and any(a is not None for a in with_broad)
+
+
+def test_scene_changes_without_new_collision_data_answer_as_a_fresh_checker():
+    """Re-adding an object with the same shape (other place, margin, allowed links), removing
+    one, attaching and detaching: the checker keeps its collision data where it can, and answers
+    exactly (same distances, bit for bit) as a checker built from scratch with that scene."""
+    import coal
+
+    r = load_robot("fr3")
+    rng = np.random.default_rng(8)
+    hull_pts = rng.uniform(-0.03, 0.03, (20, 3)) + np.array([0.5, -0.1, 0.03])
+    fingers = ["fr3_hand", "fr3_leftfinger", "fr3_rightfinger"]
+
+    def scene(c, step):
+        c.add_box("wall", [0.02, 0.4, 0.2], pin.SE3(np.eye(3), np.array([0.6, 0.0, 0.1])))
+        c.add_object("tuber", coal.Capsule(0.025, 0.06),
+                     pin.SE3(np.eye(3), np.array([0.5, 0.0, 0.03 + 0.01 * step])),
+                     margin=0.0 if step % 2 else 0.005, allowed_links=fingers if step % 2 else ())
+        if step < 2:
+            c.add_convex("rock", hull_pts)
+        if step == 1:
+            c.attach("carried", coal.Capsule(0.02, 0.05), pin.SE3(np.eye(3), np.array([0.0, 0.0, 0.02])))
+
+    c = CollisionChecker(r, margin=0.01)
+    qs = [rng.uniform(r.limits.q_min, r.limits.q_max) for _ in range(20)]
+    for step in range(4):
+        with c.batch():
+            scene(c, step)
+            if step >= 2:
+                c.remove_object("rock")
+                c.detach("carried")
+        fresh = CollisionChecker(r, margin=0.01)
+        scene(fresh, step)
+        assert c.n_pairs == fresh.n_pairs
+        name = {tuple(p): k for k, p in enumerate(fresh._pairs)}
+        live = [k for k in range(len(c._pairs)) if c._live[k]]
+        to_fresh = [name[c._pairs[k]] for k in live]
+        assert np.array_equal(c._pair_margins[live], fresh._pair_margins[to_fresh])
+        for soil in (False, True):
+            for q in qs:
+                a, b = c._distances(q), fresh._distances(q)
+                assert np.array_equal(a[live], b[to_fresh])
+                assert np.all(np.isinf(np.delete(a, live)))
+                assert c.in_collision(q, soil) == fresh.in_collision(q, soil)
+    data = c.geom_data
+    c.add_object("tuber", coal.Capsule(0.025, 0.06), pin.SE3(np.eye(3), np.array([0.4, 0.1, 0.03])), margin=0.0)
+    c.remove_object("wall")
+    assert c.geom_data is data  # no new collision data for these
+    c.add_object("tuber", coal.Capsule(0.03, 0.06), pin.SE3(np.eye(3), np.array([0.4, 0.1, 0.03])))
+    assert c.geom_data is not data  # another shape: new data
