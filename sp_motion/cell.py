@@ -84,6 +84,9 @@ def _rigid(field: str, rows: list[list[float]]) -> np.ndarray:
     return T
 
 
+_SE3_CACHE: dict[bytes, pin.SE3] = {}  # pose bytes -> its SE3 (see CrateSpec.se3)
+
+
 def _se3(T: np.ndarray) -> pin.SE3:
     u, _, vt = np.linalg.svd(T[:3, :3])  # exact rotation from a YAML with 6-digit numbers
     return pin.SE3(u @ vt, T[:3, 3].copy())
@@ -115,8 +118,16 @@ class CrateSpec(ConfigModel):
         return self
 
     def se3(self) -> pin.SE3:
-        """``world_T_crate``."""
-        return _se3(np.asarray(self.pose, dtype=float))
+        """``world_T_crate`` (a copy of the one computed for this pose: the planner asks for it
+        thousands of times a sequence, and the SVD costs ~50 µs)."""
+        T = np.asarray(self.pose, dtype=float)
+        key = T.tobytes()
+        M = _SE3_CACHE.get(key)
+        if M is None:
+            if len(_SE3_CACHE) > 64:
+                _SE3_CACHE.clear()
+            M = _SE3_CACHE[key] = _se3(T)
+        return pin.SE3(M)
 
     def outer_size(self) -> np.ndarray:
         """Outer extents [x, y, z] (walls and floor included)."""

@@ -341,14 +341,20 @@ class CollisionChecker:
         self._live = live
         ij = self._pair_ij
         # finger-vs-ground pairs: "strict" (ground + margin) or "soil" (deeper floor, no margin)
-        fingers = np.array(sorted(set(self._finger_geoms) | self._attached_ids()), dtype=int)
-        ground = np.array(self._objects.get("ground", ([], 0))[0], dtype=int)
-        floor = np.array(self._objects.get("soil_floor", ([], 0))[0], dtype=int)
+        n_geoms = len(self.geom_model.geometryObjects)
+
+        def member(ids) -> np.ndarray:
+            m = np.zeros(n_geoms, dtype=bool)
+            m[list(ids)] = True
+            return m
+
+        fingers = member(set(self._finger_geoms) | self._attached_ids())
+        ground = member(self._objects.get("ground", ([], 0))[0])
+        floor = member(self._objects.get("soil_floor", ([], 0))[0])
+        i, j = ij[:, 0], ij[:, 1]
 
         def between(a: np.ndarray, b: np.ndarray) -> list[int]:
-            i, j = ij[:, 0], ij[:, 1]
-            hit = (np.isin(i, a) & np.isin(j, b)) | (np.isin(j, a) & np.isin(i, b))
-            return np.flatnonzero(hit & live).tolist()
+            return np.flatnonzero(((a[i] & b[j]) | (a[j] & b[i])) & live).tolist()
 
         self._strict_pairs = between(fingers, ground)
         self._soil_pairs = between(fingers, floor)
