@@ -364,6 +364,7 @@ class CollisionChecker:
             mask = live.copy()
             mask[self._soil_pairs if not soil else self._strict_pairs] = False
             self._active_mask[soil] = mask
+        self._active_list = {soil: m.tolist() for soil, m in self._active_mask.items()}
         self._recent: dict = {}  # (q bytes, mode) -> distances of every pair (see _distances)
         self._recent_bounds: dict = {}  # the same for _bounds
         self._tcp_pairs = None  # see tcp_contacts
@@ -404,7 +405,7 @@ class CollisionChecker:
         # what was asked before. So each query restarts every pair it computes from one fixed
         # guess (_reset_guess; the requests are switched to the cached guess there, as needed).
         self._dist_requests = self.geom_data.distanceRequests  # (indexing gives the element itself)
-        self._guess_mode_set = np.zeros(len(ij), dtype=bool)
+        self._guess_mode_set = [False] * len(ij)
         self._structural = False
 
     def _reset_guess(self, k: int) -> None:
@@ -747,13 +748,18 @@ class CollisionChecker:
             return self._bounds(q, pairs)[pairs]
         gm, gd = self.geom_model, self.geom_data
         pin.updateGeometryPlacements(self.robot.model, self._data, gm, gd, q)
-        active = self._active_mask[bool(self._mode)]
+        active = self._active_list[bool(self._mode)]
         out = np.full(len(pairs), np.inf)
-        reset = self._reset_guess
-        for n, k in enumerate(pairs.tolist()):
+        reqs, mode_set, distance = self._dist_requests, self._guess_mode_set, pin.computeDistance
+        for n, k in enumerate(pairs.tolist()):  # (_reset_guess inlined: the hottest loop)
             if active[k]:
-                reset(k)
-                out[n] = pin.computeDistance(gm, gd, k).min_distance - DISTANCE_TOL
+                r = reqs[k]
+                if not mode_set[k]:
+                    r.gjk_initial_guess = coal.GJKInitialGuess.CachedGuess
+                    mode_set[k] = True
+                r.cached_gjk_guess = _GUESS
+                r.cached_support_func_guess = _HINT
+                out[n] = distance(gm, gd, k).min_distance - DISTANCE_TOL
         return out
 
     def _broad_gaps(self) -> np.ndarray:
