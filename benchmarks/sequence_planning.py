@@ -321,7 +321,7 @@ def main(argv=None) -> int:
     ap.add_argument("--robot", default="fr3")
     ap.add_argument("--cell", default="fr3_bed")
     ap.add_argument("--perception", choices=("mask", "model"), default="mask")
-    ap.add_argument("--method", choices=("centroid", "auto", "nearest-contour"), default="centroid",
+    ap.add_argument("--method", choices=("centroid", "auto", "nearest-contour", "thickest"), default="centroid",
                     help="grasp pixel method of perceive (default: the pipeline's, centroid; 'auto' "
                          "takes the nearest contour point where a bent tuber's centroid is off its mask)")
     ap.add_argument("--data", type=Path, default=None, help="scene folder: reused if it holds the scenes")

@@ -276,3 +276,24 @@ def test_accuracy_targets_on_generated_scenes(tmp_path_factory):
     assert len(fv) >= 5          # enough fully visible tubers for the medians to mean something
     assert np.median([r["axis_err_deg"] for r in fv if r["elongated"]]) <= 3.0
     assert np.mean([r["class_ok"] for r in fv]) >= 0.95
+
+
+def test_thickest_grasps_a_bent_tuber_across_its_body(scene):
+    """"thickest": the centre of the largest disc inside the outline — on a bent tuber whose
+    centroid falls beside it, a point on its top, through its full width (the nearest contour
+    point is on its edge)."""
+    tubers, rgb, depth, inst = scene
+    thick = by_name(scene, detect(rgb, depth, CAM, inst > 0, method="thickest"))
+    near = by_name(scene, detect(rgb, depth, CAM, inst > 0, method="nearest-contour"))
+    b = thick["bent"]
+    assert b.reason is None and b.instance.centroid_outside and b.method == "thickest"
+    np.testing.assert_allclose(b.pixel, b.instance.widest)
+    assert surface_distance(tubers["bent"], b.point_base) < 1e-3
+    assert b.grasp_width_m == pytest.approx(tubers["bent"].width, abs=3e-3)
+    # in the middle of the body, half a width from the outline (the nearest contour point is on it)
+    def to_outline(d):
+        return float(np.min(np.linalg.norm(d.instance.contour - d.pixel, axis=1)))
+
+    assert to_outline(b) > 0.4 * b.instance.width_px and to_outline(near["bent"]) < 1.5
+    for name in "ABC":  # whole tubers: grasped too, on the body
+        assert thick[name].reason is None and surface_distance(tubers[name], thick[name].point_base) < 1e-3

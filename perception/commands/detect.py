@@ -12,15 +12,18 @@ from sp_motion.errors import InputError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from perception.detect import METHODS
+
     p.add_argument("--rgb", required=True, type=Path, help="colour image (PNG/JPEG)")
     p.add_argument("--depth", required=True, type=Path,
                    help="aligned depth: 16-bit PNG (units of the camera's depth_scale) or .npy metres")
     p.add_argument("--camera", required=True, type=Path, help="camera YAML (perception.Camera)")
     p.add_argument("--mask", type=Path, help="binary/probability mask PNG (default: the segmentation model)")
     p.add_argument("--instances", type=Path, help="instance label PNG (uint16 ids) instead of --mask")
-    p.add_argument("--method", choices=("centroid", "nearest-contour", "auto"), default="centroid",
+    p.add_argument("--method", choices=METHODS, default="centroid",
                    help="grasp pixel: moments centroid (seed 000), contour point nearest the centroid "
-                        "(seed 001), or auto (centroid unless it falls off the tuber)")
+                        "(seed 001), auto (centroid unless it falls off the tuber) or thickest (centre "
+                        "of the thickest cross-section)")
     p.add_argument("--axis", choices=("pca", "hough"), default="pca",
                    help="main axis: PCA (seed 000) or Canny + Hough longest line (seed 001)")
     p.add_argument("--threshold", type=_fraction, default=0.5, help="mask threshold in [0, 1] (default 0.5)")

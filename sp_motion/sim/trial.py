@@ -75,7 +75,8 @@ class TrialConfig(ConfigModel):
     physics: PhysicsConfig = Field(default_factory=PhysicsConfig)
     policy: GraspPolicy = Field(default_factory=GraspPolicy)
     sequence: SequenceConfig = Field(default_factory=SequenceConfig)
-    detect_method: Literal["centroid", "nearest-contour", "auto"] = "centroid"  # perception.detect's method
+    # perception.detect's grasp pixel method
+    detect_method: Literal["centroid", "nearest-contour", "auto", "thickest"] = "centroid"
     # perception.detect's config. Trials split touching tubers harder than the library default
     # (depth step 4 mm instead of 8, 2D neck ratio 0.75 instead of 0.6): on trial seeds 0-39
     # (191 visible tubers) 44.5 % were picked against 38.2 %, not detected 22 against 35; a 3 mm
