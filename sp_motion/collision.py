@@ -1007,29 +1007,34 @@ class CollisionChecker:
         # yet proven (indices, their weights and their slack at both ends): after the first
         # split that is a handful, and the loop's cost is its numpy calls, not the pairs.
         idx0 = np.flatnonzero(np.isfinite(d0) & np.isfinite(d1))
-        stack = [(u0, u1, idx0, W[idx0], d0[idx0], d1[idx0])]
+        stack = [(u0, u1, idx0, W[idx0], margins[idx0], d0[idx0], d1[idx0])]
+        travel_of, q_of, bounds_of = motion.travel, motion.q, self._bounds_of
         while stack:
-            a, b, idx, Wi, da, db = stack.pop()
-            travel = motion.travel(a, b)
+            a, b, idx, Wi, mi, da, db = stack.pop()
+            travel = travel_of(a, b)
             keep = da + db < Wi @ travel
             if not keep.any():
                 continue
-            left, Wl, da, db = idx[keep], Wi[keep], da[keep], db[keep]
+            if keep.all():  # (often: the few pairs left stay unproven together)
+                left, Wl, ml = idx, Wi, mi
+            else:
+                left, Wl, ml, da, db = idx[keep], Wi[keep], mi[keep], da[keep], db[keep]
             m = 0.5 * (a + b)
-            qm = motion.q(m)
-            dm = self._bounds_of(qm, left) - margins[left]
+            qm = q_of(m)
+            dm = bounds_of(qm, left) - ml
             self.last_evaluations += 1
-            if float(travel.max()) <= resolution:  # cannot be proven clear: a collision
-                if (dm < 0).any():
+            collides = dm.min() < 0
+            if travel.max() <= resolution:  # cannot be proven clear: a collision
+                if collides:
                     return found(m, qm, full(left, dm))
                 # at the margin here (not provably clear): report the pairs that are
-                return MotionCollision((m - u0) / span, qm, self._contacts_from(full(left, dm + margins[left]), left))
-            if (dm < 0).any():
+                return MotionCollision((m - u0) / span, qm, self._contacts_from(full(left, dm + ml), left))
+            if collides:
                 first = found(m, qm, full(left, dm))
-                stack = [(a, m, left, Wl, da, dm)]
+                stack = [(a, m, left, Wl, ml, da, dm)]
                 continue
-            stack.append((m, b, left, Wl, dm, db))
-            stack.append((a, m, left, Wl, da, dm))
+            stack.append((m, b, left, Wl, ml, dm, db))
+            stack.append((a, m, left, Wl, ml, da, dm))
         return first
 
     def first_collision(self, qs, fingers_in_soil: bool = False) -> tuple[int, list[Contact]] | None:
