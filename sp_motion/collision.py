@@ -43,6 +43,8 @@ from __future__ import annotations
 
 import bisect
 import contextlib
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import coal
@@ -119,18 +121,38 @@ def _bounding_sphere(g) -> tuple[np.ndarray, float]:
     return np.zeros(3), np.inf
 
 
+#: Hulls built by :func:`convex_hull`, by their points (most recently used last): a pick sequence
+#: asks for the same tuber's hull several times (on the bed, carried, placed, put back), ~1 ms
+#: of qhull each.
+_HULLS: OrderedDict[bytes, coal.ConvexBase] = OrderedDict()
+_HULL_CACHE_SIZE = 256
+_HULLS_LOCK = threading.Lock()
+
+
 def convex_hull(points) -> coal.ConvexBase:
-    """The true convex hull of ``points`` (N ≥ 4, 3) as a coal convex (qhull through coal)."""
+    """The true convex hull of ``points`` (N ≥ 4, 3) as a coal convex (qhull through coal).
+    The same points give the same object (cached): treat it as read-only."""
     pts = np.asarray(points, dtype=float).reshape(-1, 3)
     if len(pts) < 4 or not np.all(np.isfinite(pts)):
         raise InputError("a convex hull needs at least 4 finite points")
+    key = np.ascontiguousarray(pts).tobytes()
+    with _HULLS_LOCK:  # (planners run in threads: see sp_motion.plan.plan_pick)
+        hull = _HULLS.get(key)
+        if hull is not None:
+            _HULLS.move_to_end(key)
+            return hull
     vec = coal.StdVec_Vec3s()
     for p in pts:
         vec.append(p)
     try:
-        return coal.Convex.convexHull(vec, False, "")
+        hull = coal.Convex.convexHull(vec, False, "")
     except Exception as exc:  # qhull refuses flat / degenerate sets
         raise InputError(f"cannot build a convex hull of {len(pts)} points: {exc}") from None
+    with _HULLS_LOCK:
+        _HULLS[key] = hull
+        while len(_HULLS) > _HULL_CACHE_SIZE:
+            _HULLS.popitem(last=False)
+    return hull
 
 
 def _prepare_geometry(gm: pin.GeometryModel, kind: str) -> None:
