@@ -144,12 +144,14 @@ def machine() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from perception.detect import METHODS
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", type=Path, help="existing scene folder (index.json)")
     ap.add_argument("--generate", type=int, default=0, help="generate this many scenes into a temp dir")
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--masks", choices=("instance", "binary"), default="instance")
-    ap.add_argument("--method", default="centroid", choices=("centroid", "nearest-contour", "auto", "thickest"))
+    ap.add_argument("--method", default="centroid", choices=METHODS)
     ap.add_argument("--axis", default="pca", choices=("pca", "hough"))
     ap.add_argument("--axis3d", default="auto", choices=("auto", "centreline", "pca", "endpoints"))
     ap.add_argument("--no-split2d", action="store_true", help="disable the 2D (distance transform) split")

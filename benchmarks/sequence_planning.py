@@ -18,10 +18,11 @@ depth=data.depth_m)``. Measured:
     grasp); every robot geometry (exact meshes) vs every other tuber's ground-truth mesh (coal
     BVH from the OBJ) and the crate boxes; the carried tuber — its own ground-truth mesh, rigidly
     with the TCP from its lift start (placement ``fk(q) * fk(q_lift_start)^-1``) to the end of
-    the release — against the other tubers' meshes and the crate boxes. Tubers (and crate boxes:
-    the generator does not know the cell) whose meshes its mesh already meets where it lay ("rest
-    contacts", counted) are left out of that until the TCP has risen by its gt width: a tuber
-    beside it is left behind by then, one lying on it is not. The planner's own bodies are not
+    the release — against the other tubers' meshes and the crate boxes. Tubers whose meshes its
+    mesh already meets where it lay ("rest contacts", counted) are left out of that until the TCP
+    has risen by its gt width: a tuber beside it is left behind by then, one lying on it is not.
+    The generator does not know the cell: a tuber whose mesh lies through the crate's floor or
+    under a wall (no real one can) is not judged against the crate (counted). The planner's own bodies are not
     used here. A picked tuber's mesh is gone from the bed from its lift start on; during its
     own pick the hand and fingers may touch it (the arm links may not). A bounding sphere vs
     AABB broad phase selects the pairs handed to ``coal.collide``. Counted as samples in
@@ -169,6 +170,7 @@ class DenseCheck:
         self.coal = coal
         self.req = coal.CollisionRequest()
         self.rest_contacts = 0  # (carried, other) gt mesh pairs already meeting where the carried one lay
+        self.through_crate = 0  # picked tubers whose gt mesh lies through the crate (a scene artefact)
 
     def _collide(self, g1, T1, g2, T2) -> bool:
         res = self.coal.CollisionResult()
@@ -258,11 +260,12 @@ class DenseCheck:
                 for j in np.flatnonzero(sphere_hits(*mesh_sphere(meshes[target]), lo, hi)):
                     if ids[j] != target and self._collide(meshes[target][0], W, meshes[ids[j]][0], ident):
                         carried_cache[rec.tuber][1].add(ids[j])
-                # the generator does not know the cell: a tuber may lie through a crate wall
-                for cname, box, Tb, _, _ in self.crate:
-                    if self._collide(meshes[target][0], W, box, Tb):
-                        carried_cache[rec.tuber][1].add(cname)
                 self.rest_contacts += len(carried_cache[rec.tuber][1])
+                # the generator does not know the cell: a tuber may lie through the crate's floor
+                # or under a wall, which no real tuber does; its pick is not judged against the crate
+                if any(self._collide(meshes[target][0], W, box, Tb) for _, box, Tb, _, _ in self.crate):
+                    carried_cache[rec.tuber][1].add("crate")
+                    self.through_crate += 1
             T_rest, resting, width = carried_cache[rec.tuber]
             Tk = robot.fk(q[k])
             W = Tk * T_rest.inverse()
@@ -276,9 +279,7 @@ class DenseCheck:
                 if self._collide(meshes[target][0], Tw, meshes[ids[j]][0], ident):
                     out.append(("carried vs other tuber", name, t))
                     break
-            for j in np.flatnonzero(sphere_hits(c, r, clo, chi)):
-                if self.crate[j][0] in resting and not risen:
-                    continue
+            for j in np.flatnonzero(sphere_hits(c, r, clo, chi) if "crate" not in resting else []):
                 if self._collide(meshes[target][0], Tw, self.crate[j][1], self.crate[j][2]):
                     out.append(("carried vs crate", name, t))
                     break
@@ -315,13 +316,15 @@ def pct(xs, p):
 
 
 def main(argv=None) -> int:
+    from perception.detect import METHODS
+
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--scenes", type=int, default=50)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--robot", default="fr3")
     ap.add_argument("--cell", default="fr3_bed")
     ap.add_argument("--perception", choices=("mask", "model"), default="mask")
-    ap.add_argument("--method", choices=("centroid", "auto", "nearest-contour", "thickest"), default="centroid",
+    ap.add_argument("--method", choices=METHODS, default="centroid",
                     help="grasp pixel method of perceive (default: the pipeline's, centroid; 'auto' "
                          "takes the nearest contour point where a bent tuber's centroid is off its mask)")
     ap.add_argument("--data", type=Path, default=None, help="scene folder: reused if it holds the scenes")
@@ -465,6 +468,8 @@ def main(argv=None) -> int:
             "carried vs crate")))
     row("sequences with any collision", f"{coll_seqs} / {len(seq_s)}")
     row("carried tuber's rest contacts (gt meshes meeting where it lay)", checker.rest_contacts)
+    row("picked tubers lying through the crate (generator ignores the cell; not judged vs the crate)",
+        checker.through_crate)
     row("limit violations (validate_trajectory @ 1 kHz)", f"{len(limit_fail)} / {len(seq_s)} sequences")
     row("planning ms per pick, picked: median / p95 / max",
         f"{pct(picked_ms, 50):.1f} / {pct(picked_ms, 95):.1f} / {max(picked_ms, default=float('nan')):.1f}")

@@ -49,7 +49,7 @@ from .geometry import (
 )
 from .shape import classify_shape
 
-METHODS = ("centroid", "nearest-contour", "auto", "thickest")
+METHODS = ("centroid", "nearest-contour", "auto", "thickest", "centroid-thickest")
 AXES = ("pca", "hough")
 AXES_3D = ("auto", "centreline", "pca", "endpoints")
 
@@ -212,7 +212,7 @@ def _grasp_pixel(inst: Instance2D, method: str, centroid: str) -> tuple[np.ndarr
     c = inst.centroid if centroid == "moments" else inst.centroid_contour
     if method == "nearest-contour" or (method == "auto" and not inst.contains(c)):
         return inst.nearest_contour.astype(float), "nearest-contour"
-    if method == "thickest" and inst.widest is not None:
+    if inst.widest is not None and (method == "thickest" or (method == "centroid-thickest" and not inst.contains(c))):
         return np.asarray(inst.widest, dtype=float), "thickest"
     return c.astype(float), "centroid"
 
@@ -334,8 +334,10 @@ def detect(rgb: np.ndarray, depth: np.ndarray, camera: Camera, mask: np.ndarray 
         mask: binary (0/1, 0/255, bool) or probability mask; None runs the saliency model.
         method: grasp pixel — "centroid" (seed 000; rejected if it falls off a bent tuber),
             "nearest-contour" (seed 001), "auto" (centroid, or the nearest contour point
-            when the centroid is off the mask), or "thickest" (the centre of the largest disc
-            inside the outline: the thickest cross-section, on the body of a bent tuber too).
+            when the centroid is off the mask), "thickest" (the centre of the largest disc
+            inside the outline: the thickest cross-section, on the body of a bent tuber too) or
+            "centroid-thickest" (centroid, or the thickest cross-section when the centroid is
+            off the mask).
         axis: "pca" (seed 000) or "hough" (seed 001, longest Canny + HoughLinesP segment).
         instances: instead of a mask, a label image (0 = background, k = instance k; ids kept,
             no splitting), e.g. ground-truth instance masks.

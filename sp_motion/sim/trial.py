@@ -76,7 +76,7 @@ class TrialConfig(ConfigModel):
     policy: GraspPolicy = Field(default_factory=GraspPolicy)
     sequence: SequenceConfig = Field(default_factory=SequenceConfig)
     # perception.detect's grasp pixel method
-    detect_method: Literal["centroid", "nearest-contour", "auto", "thickest"] = "centroid"
+    detect_method: Literal["centroid", "nearest-contour", "auto", "thickest", "centroid-thickest"] = "centroid"
     # perception.detect's config. Trials split touching tubers harder than the library default
     # (depth step 4 mm instead of 8, 2D neck ratio 0.75 instead of 0.6): on trial seeds 0-39
     # (191 visible tubers) 44.5 % were picked against 38.2 %, not detected 22 against 35; a 3 mm
