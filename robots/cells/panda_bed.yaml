@@ -1,8 +1,9 @@
 # Work cell: Franka Emika Panda + Franka Hand beside the demo bed
 # (sp_motion.cell.WorkCell; docs in sp_motion/cell.py).
 # Base frame = world, soil plane z = 0. The bed (pick region) is the demo scene's:
-# x 0.35-0.65 m, y -0.2..0.2 m. The crate stands on the soil to the robot's right, 10 cm clear of
-# the bed (outside 0.32 x 0.27 m, x 0.14-0.46 m, y -0.585..-0.315 m).
+# x 0.35-0.65 m, y -0.2..0.2 m. The crate stands on the soil to the robot's right, 11 cm clear of
+# the bed (outside 0.42 x 0.32 m, x 0.09-0.51 m, y -0.63..-0.31 m). Inner 0.40 x 0.30 m, as fr3_bed's:
+# the 0.30 x 0.25 m crate it replaces was full after 2-4 of the (conservative) tuber bodies.
 robot: panda
 ground_z: 0.0
 pick_region:
@@ -12,10 +13,10 @@ crate:
   # world_T_crate: origin at the centre of the inner floor (0.01 m floor on the soil), z up
   pose:
   - [1.0, 0.0, 0.0, 0.3]
-  - [0.0, 1.0, 0.0, -0.45]
+  - [0.0, 1.0, 0.0, -0.47]
   - [0.0, 0.0, 1.0, 0.01]
   - [0.0, 0.0, 0.0, 1.0]
-  inner_size: [0.30, 0.25, 0.12]   # inside x, y; z = wall height above the inner floor
+  inner_size: [0.40, 0.30, 0.12]   # inside x, y; z = wall height above the inner floor
   wall_thickness: 0.01
   floor_thickness: 0.01
 place:
