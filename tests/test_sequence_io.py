@@ -276,3 +276,15 @@ def test_self_contradicting_files_are_refused(case, small_doc, tmp_path):
         read_sequence_json(p)
     msg = str(ei.value)
     assert "\n" not in msg and msg.startswith(f"{p}: ") and expected in msg, msg
+
+
+def test_pick_all_method_reaches_perception(tmp_path, capsys):
+    """--method picks the grasp pixel: the thickest cross-section's centre is not the centroid."""
+    pixels = {}
+    for method in ("centroid", "thickest"):
+        assert _pick_all(tmp_path / method, "--method", method, "--no-html") == 0
+        pixels[method] = [g["pixel"] for g in json.loads((tmp_path / method / "grasps.json").read_text())["grasps"]]
+    assert len(pixels["centroid"]) == len(pixels["thickest"]) >= 1
+    # each thickest pixel's nearest centroid pixel: at least one moved by more than 2 px
+    moved = [min(np.hypot(*np.subtract(a, b)) for b in pixels["centroid"]) for a in pixels["thickest"]]
+    assert max(moved) > 2, moved

@@ -18,6 +18,8 @@ OUTPUTS = ("grasps.json", "sequence.json", "sequence.csv")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from perception.detect import METHODS
+
     from ..sequence import ORDER_STRATEGIES
 
     p.add_argument("--rgb", required=True, type=Path, help="RGB image (PNG/JPEG)")
@@ -30,6 +32,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cell", default=None,
                    help="work cell: bundled name (fr3_bed, panda_bed, ur5_bed) or cell YAML (default <robot>_bed)")
     p.add_argument("--order", choices=ORDER_STRATEGIES, default="top_first", help="picking order (default top_first)")
+    p.add_argument("--method", choices=METHODS, default="centroid",
+                   help="grasp pixel (perception.detect): centroid (default), nearest-contour, auto, thickest, "
+                        "centroid-thickest (the thickest cross-section where a bent tuber's centroid is off it)")
     p.add_argument("--config", default=None, help="plan config YAML (sp_motion.PlanConfig fields)")
     p.add_argument("--out", required=True, type=Path, help="output folder")
     p.add_argument("--no-html", action="store_true", help="skip the meshcat HTML replay (sequence.html)")
@@ -118,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
     depth = read_depth(args.depth)
     mask = None if args.mask is None else read_mask(args.mask)
 
-    result = perceive(rgb, depth, camera, mask=mask)
+    result = perceive(rgb, depth, camera, mask=mask, method=args.method)
     if not result.detections:
         why = "".join(f"; at pixel ({d.pixel[0]:.0f}, {d.pixel[1]:.0f}): {d.reason}" for d in result.rejected[:3])
         raise InputError(f"{args.rgb}: no graspable tuber detected ({len(result.rejected)} rejected{why})")
