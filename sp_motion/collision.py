@@ -37,6 +37,15 @@ box/sphere/cylinder/convex helpers); ``allowed_links`` lets e.g. the fingers tou
 picked. Every query computes from the configuration alone (each pair's GJK restarts from one
 fixed guess, never the previous run's), so the same query gives bit-identical answers whatever
 came before.
+
+Speed (a pick-and-place sequence makes thousands of queries and a few scene changes per pick):
+a broad phase (a bounding sphere per moving geometry against each object's world AABB or the
+soil plane) gives far pairs a lower bound of their distance instead of a GJK run, every pair
+within its margin plus :data:`BROAD_PHASE_GAP` gets its exact distance, and a motion check
+computes only the pairs not yet proven on each stretch; the answers (clear or not, where, which
+contacts) are those of computing every pair exactly. A scene change builds pinocchio's collision
+data anew only for a new slot, a new shape or a pair it does not hold; otherwise only the pair
+tables change.
 """
 
 from __future__ import annotations
@@ -357,9 +366,10 @@ class CollisionChecker:
                 or any(p not in self._pair_index for p in self._pair_margin)):
             self._new_collision_data()
         pairs = self._pairs
-        live = np.fromiter((p in self._pair_margin for p in pairs), dtype=bool, count=len(pairs))
-        self._pair_margins = np.fromiter((self._pair_margin.get(p, 0.0) for p in pairs), dtype=float,
-                                         count=len(pairs))
+        m = np.array([self._pair_margin.get(p, np.nan) for p in pairs], dtype=float).reshape(-1)
+        live = ~np.isnan(m)
+        m[~live] = 0.0
+        self._pair_margins = m
         self._live = live
         ij = self._pair_ij
         # finger-vs-ground pairs: "strict" (ground + margin) or "soil" (deeper floor, no margin)
