@@ -303,25 +303,69 @@ def tuber_points(det, camera: Camera, depth: np.ndarray, erode: int = 1) -> np.n
 OPEN_END_HEIGHT_M = 0.010
 #: Fraction of the outline ring beyond an end that must be that high for the end to be open.
 OPEN_END_FRACTION = 0.25
+#: Beyond an open end the tuber may go on until the soil itself is seen: a point at most this
+#: high (the depth noise is about 1.5 mm at 0.7 m; a leaf over a sunk tuber's tip lies lower
+#: than OPEN_END_HEIGHT_M).
+SOIL_SEEN_HEIGHT_M = 0.004
+
+
+@dataclass(frozen=True)
+class OpenEnd:
+    """An end of a tuber's outline beyond which it may go on unseen: ``point`` (base frame, m)
+    at the extreme mask pixels, and ``hidden`` (m), how far it may go on — the run of raised
+    pixels beyond it along the image axis, until the soil is seen (a tuber there would be
+    seen) — or None where that run reaches the image border (unbounded)."""
+
+    point: np.ndarray
+    hidden: float | None
+
+
+def _hidden_run(camera: Camera, depth_m: np.ndarray, plane, height: float, own: np.ndarray,
+                start: np.ndarray, direction: np.ndarray, max_px: int) -> int | None:
+    """Pixels walked from ``start`` along ``direction`` while what is seen is raised above the
+    soil (or has no depth); None when the walk leaves the image first."""
+    h, w = depth_m.shape
+    for k in range(1, max_px + 1):
+        u, v = np.rint(start + k * direction).astype(int)
+        if not (0 <= u < w and 0 <= v < h):
+            return None
+        if own[v, u]:
+            continue
+        # (a tuber lying there is walked over too: a tuber split in two by a leaf or straw across
+        # it is seen as two pieces, and the hidden part goes on under that one's outline)
+        z = depth_m[v, u]
+        if np.isfinite(z):
+            P = _pixels_to_base(camera, depth_m, np.array([v]), np.array([u]))
+            up = float(plane.height(P)[0]) if plane is not None else float(P[0, 2])
+            if up <= height:
+                return k - 1  # the soil is seen here
+    return max_px
 
 
 def open_ends(det, camera: Camera, depth: np.ndarray, plane: SoilPlane | None = None, *, ring_px: int = 3,
-              height: float = OPEN_END_HEIGHT_M, fraction: float = OPEN_END_FRACTION) -> list[np.ndarray]:
-    """Ends of a detection's outline beyond which the tuber may go on unseen: base-frame points
-    (m) at the extreme mask pixels along the image axis, one per open end (0, 1 or 2).
+              height: float = OPEN_END_HEIGHT_M, fraction: float = OPEN_END_FRACTION,
+              beside: np.ndarray | None = None, max_hidden: float = 0.30) -> list[OpenEnd]:
+    """Ends of a detection's outline beyond which the tuber may go on unseen (0, 1 or 2
+    :class:`OpenEnd`, at the extreme mask pixels along the image axis).
 
-    An end is open when it touches the image border, or when at least ``fraction`` of the
-    ``ring_px`` ring just outside the mask, within 0.3 W of that end along the axis, lies more
-    than ``height`` above the soil ``plane`` (z = 0 without one). Measured on 25 generated
-    scenes (gt masks): the detections whose capsule holds under 60 % of the real tuber (the
-    rest hidden by a neighbour, a leaf or straw) mostly have such an end; those of whole tubers
-    mostly have none (a neighbour touching a tip also opens it: conservative).
+    An end is open when it touches the image border (``hidden`` None), or when at least
+    ``fraction`` of the ``ring_px`` ring just outside the mask, within 0.3 W of that end along
+    the axis, lies more than ``height`` above the soil ``plane`` (z = 0 without one); then
+    ``hidden`` is the longest run beyond it along the axis, on five lines across its width,
+    until the soil is seen (across other tubers too), at most ``max_hidden``. ``beside`` (H×W
+    bool): pixels that cannot hide it — e.g. the masks of the other tubers that lie on the soil
+    themselves (one touching a tip lies beside it, not over it). Measured on 25 generated
+    scenes (gt masks): the detections whose capsule holds under 60 % of the real tuber (the rest
+    hidden by a neighbour, a leaf or straw) mostly have such an end; those of whole tubers mostly
+    have none.
     """
     _require_extrinsics(camera)
     depth_m = _depth_m(depth, camera)
     m = det.instance.full_mask(depth_m.shape, raw=False).astype(np.uint8)
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * ring_px + 1, 2 * ring_px + 1))
     ring = (cv2.dilate(m, k) > 0) & (m == 0)
+    if beside is not None:
+        ring &= ~np.asarray(beside, dtype=bool)
     ax = np.asarray(det.instance.axis, dtype=float)
     rows, cols = np.nonzero(m)
     if rows.size == 0:
@@ -349,8 +393,22 @@ def open_ends(det, camera: Camera, depth: np.ndarray, plane: SoilPlane | None = 
             order = np.argsort(np.abs(s - end))
             order = order[np.isfinite(depth_m[rows[order], cols[order]])][:20]
             tr, tc, ok = rows[order], cols[order], np.ones(order.size, bool)
-        if ok.any():
-            out.append(np.median(_pixels_to_base(camera, depth_m, tr[ok], tc[ok]), axis=0))
+        if not ok.any():
+            continue
+        point = np.median(_pixels_to_base(camera, depth_m, tr[ok], tc[ok]), axis=0)
+        if border:
+            out.append(OpenEnd(point, None))
+            continue
+        z = float(np.median(depth_m[tr[ok], tc[ok]]))
+        metres_per_px = z / float(camera.fx)
+        sign = 1.0 if end == s.max() else -1.0
+        start = np.array([np.mean(tc), np.mean(tr)], dtype=float)
+        perp = np.array([-ax[1], ax[0]])
+        # five lines across the tuber's width: the occluder need not lie on its axis line
+        runs = [_hidden_run(camera, depth_m, plane, SOIL_SEEN_HEIGHT_M, m > 0, start + o * perp, sign * ax,
+                            int(np.ceil(max_hidden / metres_per_px)))
+                for o in np.linspace(-0.5, 0.5, 5) * float(det.instance.width_px)]
+        out.append(OpenEnd(point, None if any(r is None for r in runs) else max(runs) * metres_per_px))
     return out
 
 

@@ -69,8 +69,9 @@ class SequenceConfig(ConfigModel):
     everything, from the lift on. ``max_tuber_length`` (m), ``min_whole_width`` (m): what is
     carried may be more than was seen — where an end of a tuber's outline may hide its
     continuation (:func:`perception.obstacles.open_ends`: something raised lies beyond it, or the
-    image border), or where it is thinner than ``min_whole_width`` (a sliver of a tuber, both
-    ends), its carried body is lengthened at that end to ``max_tuber_length`` in all.
+    image border), its carried body is lengthened there by the raised run beyond that end (+1
+    cm; unbounded at the image border), to ``max_tuber_length`` in all at most; one thinner than
+    ``min_whole_width`` (a sliver of a tuber) at both ends to that length.
     ``release_clearance`` (m): the carried tuber's bottom is this far above the crate
     floor when it is released. ``return_home``: end at the cell's home posture. ``transfer``: the
     transfer planner's parameters.
@@ -239,7 +240,7 @@ class SequencePlanner:
         self._ompl_ms = 0.0
         self._placed: list[tuple[np.ndarray, float]] = []  # tubers in the crate: (points, radius)
         self._crate_bodies: list[CrateBody] = []
-        self._open: dict[int, list[np.ndarray]] = {}  # detection -> outline ends that may hide more of it
+        self._open: dict[int, list] = {}  # detection -> its OpenEnds (outline ends that may hide more of it)
         self._elevated: set[str] = set()
         self._bodies: dict[str, tuple] = {}
 
@@ -416,9 +417,9 @@ class SequencePlanner:
         others = [o for o in obstacles if not (o.kind == "tuber" and o.detection_index is not None)]
         q0 = validate_start(robot, self.q_home if q_start is None else q_start)
         self._setup_scene(tubers, others)
+        self._elevated = {_tuber_name(i) for i in range(len(dets))  # lying on something (see top_first)
+                          if _elevation(dets[i], self.cell.ground_z) > cfg.on_top_height}
         self._open = self._open_ends(detections, dets, depth)
-        self._elevated = {_tuber_name(i) for i in tubers  # tubers lying on something (see top_first)
-                          if i < len(dets) and _elevation(dets[i], self.cell.ground_z) > cfg.on_top_height}
         self._placed = []
         self._crate_bodies = list(crate)
         with self.checker.batch():
@@ -483,24 +484,32 @@ class SequencePlanner:
                             obstacles=list(obstacles), timing_ms=timing, validation=report,
                             crate=list(self._crate_bodies))
 
-    def _open_ends(self, result, dets, depth) -> dict[int, list[np.ndarray]]:
-        """Per detection index, the base-frame end points of its outline that may hide more of
-        it (none known without the depth image and the camera)."""
+    def _open_ends(self, result, dets, depth) -> dict[int, list]:
+        """Per detection index, the ends of its outline that may hide more of it
+        (:class:`perception.obstacles.OpenEnd`; none known without the depth image and camera)."""
         camera = getattr(result, "camera", None)
         if depth is None or camera is None or not getattr(camera, "has_extrinsics", False):
             return {}
         from perception.obstacles import SoilPlane, open_ends
 
         plane = SoilPlane(np.array([0.0, 0.0, 1.0]), float(self.cell.ground_z))
-        return {i: open_ends(d, camera, depth, plane) for i, d in enumerate(dets)
-                if getattr(d, "instance", None) is not None}
+        shape = np.asarray(depth).shape[:2]
+        seen = [i for i, d in enumerate(dets) if getattr(d, "instance", None) is not None]
+        # a tuber lying on the soil beside an end does not hide anything there (one lying on
+        # something, top_first's rule, may lie over it); a tuber's own mask is never in its ring
+        beside = np.zeros(shape, bool)
+        for i in seen:
+            if _tuber_name(i) not in self._elevated:
+                beside |= dets[i].instance.full_mask(shape)
+        return {i: open_ends(dets[i], camera, depth, plane, beside=beside) for i in seen}
 
     def _carried_obstacle(self, i: int, obstacle, det):
-        """The body carried from the lift on: tuber ``i``'s obstacle, lengthened to
-        ``max_tuber_length`` at each end that may hide more of it (see :class:`SequenceConfig`).
-        Each end moves horizontally (keeping its height: the hidden part lies on the soil like the
-        rest), and the radius grows by the old segment's distance from the new one, so the new
-        capsule holds the old one."""
+        """The body carried from the lift on: tuber ``i``'s obstacle, lengthened at each end that
+        may hide more of it (see :class:`SequenceConfig`) by what may be hidden there (the raised
+        run beyond it, :class:`perception.obstacles.OpenEnd`, plus 1 cm), to ``max_tuber_length``
+        in all at most (both ends by that much for a sliver). Each end moves horizontally
+        (keeping its height: the hidden part lies on the soil like the rest), and the radius
+        grows by the old segment's distance from the new one, so the new capsule holds the old."""
         import dataclasses
 
         cfg = self.config
@@ -510,11 +519,12 @@ class SequencePlanner:
         grow = cfg.max_tuber_length - (obstacle.length + 2 * obstacle.radius)
         if grow <= 0:
             return obstacle
-        ext = [False, False]
+        ext = [0.0, 0.0]  # lengthening at p0, p1 (m)
         if det.width_m is not None and det.width_m < cfg.min_whole_width:
-            ext = [True, True]
+            ext = [grow, grow]
         for e in self._open.get(i, []):
-            ext[int(np.linalg.norm(e - p1) < np.linalg.norm(e - p0))] = True
+            k = int(np.linalg.norm(e.point - p1) < np.linalg.norm(e.point - p0))
+            ext[k] = max(ext[k], grow if e.hidden is None else min(grow, e.hidden + 0.01))
         if not any(ext):
             return obstacle
         # what is hidden lies on, in or under the soil like the rest: lengthen horizontally
@@ -522,7 +532,7 @@ class SequencePlanner:
         if np.linalg.norm(h) < 1e-6:  # standing on end: nothing to lengthen along the soil
             return obstacle
         h /= np.linalg.norm(h)
-        q0, q1 = p0 - h * grow * ext[0], p1 + h * grow * ext[1]
+        q0, q1 = p0 - h * ext[0], p1 + h * ext[1]
         d = q1 - q0
         length = float(np.linalg.norm(d))
 

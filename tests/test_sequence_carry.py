@@ -112,7 +112,7 @@ def test_open_ends_see_what_lies_beyond_an_end(demo, alone):
 
     # an end not open already (the other way along the axis from it is the outside)
     ends = [(at(int(np.argmax(s))), 1.0), (at(int(np.argmin(s))), -1.0)]
-    (tip, end3d), sign = next(e for e in ends if all(np.linalg.norm(b - e[0][1]) > 0.02 for b in before))
+    (tip, end3d), sign = next(e for e in ends if all(np.linalg.norm(b.point - e[0][1]) > 0.02 for b in before))
     r = 0.5 * det.instance.width_px
     vv, uu = np.mgrid[0:m.shape[0], 0:m.shape[1]]
     blob = (np.hypot(uu - (tip[0] + sign * ax[0] * r), vv - (tip[1] + sign * ax[1] * r)) < 1.2 * r) & ~m
@@ -120,8 +120,12 @@ def test_open_ends_see_what_lies_beyond_an_end(demo, alone):
     depth[blob] -= 0.03  # something about 3 cm high lying beyond that end
     after = open_ends(det, cam, depth, GROUND)
     assert len(after) == len(before) + 1
-    new = min(after, key=lambda e: np.linalg.norm(e - end3d))
-    assert np.linalg.norm(new - end3d) < 0.02
+    new = min(after, key=lambda e: np.linalg.norm(e.point - end3d))
+    assert np.linalg.norm(new.point - end3d) < 0.02
+    # what may be hidden: the raised run beyond the tip, about 2.2 half-widths (the blob's far edge)
+    assert new.hidden is not None and 0.5 * det.width_m < new.hidden < 1.6 * det.width_m, (new.hidden, det.width_m)
+    # what lies there is a tuber lying on the soil beside it: it hides nothing
+    assert len(open_ends(det, cam, depth, GROUND, beside=blob)) == len(before)
 
     cfg = SequenceConfig(max_tuber_length=ob.length + 2 * ob.radius + 0.04)
     planner = SequencePlanner("fr3", "fr3_bed", cfg)
@@ -134,7 +138,7 @@ def test_open_ends_see_what_lies_beyond_an_end(demo, alone):
     assert np.all(carried.distance_to_axis(pts) <= carried.radius - ob.radius + 1e-9)
     q0, q1 = carried.segment()
     p0, p1 = ob.segment()
-    near_new = p1 if np.linalg.norm(new - p1) < np.linalg.norm(new - p0) else p0
+    near_new = p1 if np.linalg.norm(new.point - p1) < np.linalg.norm(new.point - p0) else p0
     far_old = p0 if near_new is p1 else p1
     assert min(np.linalg.norm(q - far_old) for q in (q0, q1)) < 0.005
     assert min(np.linalg.norm(q - near_new) for q in (q0, q1)) > 0.035

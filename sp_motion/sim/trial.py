@@ -280,7 +280,8 @@ def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None,
         cycle = t_off
     timing["execution_s"] = time.perf_counter() - t3  # closed loop: includes the re-perception and re-planning
     timing["planning_s"] = planning_ms / 1e3
-    outcomes = _classify(cfg, cm, cell, gt, rest, detected, windows, ex, set(map(int, remove_after_render)))
+    outcomes = _classify(cfg, cm, cell, gt, rest, detected, windows, ex, set(map(int, remove_after_render)),
+                         why=_skip_reasons(seq, det_to_gt))
     res = TrialResult(int(seed), cfg.engine, outcomes, cycle, planning_ms, timing)
     if keep_artifacts:
         res.artifacts = TrialArtifacts(layout, scene, result, seq, ex, cm, det_to_gt)
@@ -382,10 +383,21 @@ def in_crate(cell, p: np.ndarray, slack: float = 0.0) -> bool:
                 and -0.005 - slack <= local[2] <= h + slack)
 
 
-def _classify(cfg, cm, cell, gt, rest, detected, windows, ex, removed) -> list[TuberOutcome]:
+def _skip_reasons(seq, det_to_gt) -> dict[int, str]:
+    """Ground-truth id -> why the planner skipped the detection(s) of it (the first plan's)."""
+    out: dict[int, str] = {}
+    for rec in seq.skipped:
+        gid = det_to_gt.get(rec.tuber)
+        if gid is not None:
+            out.setdefault(gid, rec.reason)
+    return out
+
+
+def _classify(cfg, cm, cell, gt, rest, detected, windows, ex, removed, why=None) -> list[TuberOutcome]:
     """Per-tuber outcomes; ``detected``: ground-truth ids some accepted detection covered;
     ``windows``: the executed picks (a tuber may have several: it is picked if one succeeded,
-    and a collision in any of them makes it a ``collision``)."""
+    and a collision in any of them makes it a ``collision``); ``why``: the planner's skip reason
+    per ground-truth id (a ``no_plan`` tuber's event)."""
     outs = []
     for b_index, b in enumerate(cm.bodies):
         if b.kind != "tuber":
@@ -405,6 +417,8 @@ def _classify(cfg, cm, cell, gt, rest, detected, windows, ex, removed) -> list[T
             reason = "not_detected"
         elif not mine:
             reason = "no_plan"
+            if why and tid in why:
+                events = [f"planner: {why[tid]}"]
         else:
             results = []
             for w in mine:
