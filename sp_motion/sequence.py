@@ -35,7 +35,7 @@ from pydantic import Field
 from .cartesian import cartesian_line
 from .cell import WorkCell, load_cell
 from .collision import CollisionChecker
-from .config import ConfigModel, NonNegative
+from .config import ConfigModel, NonNegative, Positive
 from .errors import InputError, PlanningError, SpMotionError
 from .grasp import Grasp
 from .ik import validate_start
@@ -70,8 +70,8 @@ class SequenceConfig(ConfigModel):
     carried may be more than was seen — where an end of a tuber's outline may hide its
     continuation (:func:`perception.obstacles.open_ends`: something raised lies beyond it, or the
     image border), its carried body is lengthened there by the raised run beyond that end (+1
-    cm; unbounded at the image border), to ``max_tuber_length`` in all at most; one thinner than
-    ``min_whole_width`` (a sliver of a tuber) at both ends to that length.
+    cm; unbounded at the image border), by at most what would make it ``max_tuber_length`` long;
+    one thinner than ``min_whole_width`` (a sliver of a tuber) by that much at both ends.
     ``release_clearance`` (m): the carried tuber's bottom is this far above the crate
     floor when it is released. ``return_home``: end at the cell's home posture. ``transfer``: the
     transfer planner's parameters.
@@ -83,7 +83,7 @@ class SequenceConfig(ConfigModel):
     retry_skipped: bool = True
     on_top_height: NonNegative = 0.015
     obstacle_margin: NonNegative = 0.0
-    carry_margin: NonNegative = 0.005
+    carry_margin: Positive = 0.005  # > 0: the lift's conservative advancement steps by margin / 2 at least
     max_tuber_length: NonNegative = 0.30
     min_whole_width: NonNegative = 0.03
     release_clearance: NonNegative = 0.01
@@ -506,8 +506,10 @@ class SequencePlanner:
     def _carried_obstacle(self, i: int, obstacle, det):
         """The body carried from the lift on: tuber ``i``'s obstacle, lengthened at each end that
         may hide more of it (see :class:`SequenceConfig`) by what may be hidden there (the raised
-        run beyond it, :class:`perception.obstacles.OpenEnd`, plus 1 cm), to ``max_tuber_length``
-        in all at most (both ends by that much for a sliver). Each end moves horizontally
+        run beyond it, :class:`perception.obstacles.OpenEnd`, plus 1 cm), each end by at most
+        what would make it ``max_tuber_length`` long (so a tuber open at both ends, or a sliver,
+        may come out longer: either end may hide the rest; most such bodies then do not fit the
+        crate and are skipped). Each end moves horizontally
         (keeping its height: the hidden part lies on the soil like the rest), and the radius
         grows by the old segment's distance from the new one, so the new capsule holds the old."""
         import dataclasses
@@ -647,7 +649,6 @@ class SequencePlanner:
                     geom, M = obstacle.geometry()
                     checker.attach(name, geom, T_grasp.inverse() * M, margin=self.config.carry_margin,
                                    object_margin=self.config.carry_margin)
-            stage = "lift"
             if obstacle is not None:
                 self._check_carried_lift(plan, name, T_grasp.inverse() * M)
             stage = "place"
@@ -762,7 +763,7 @@ class SequencePlanner:
             h = 0.0
             while True:
                 d = distance(h, g2, M2)
-                if d < cfg.carry_margin:
+                if not np.isfinite(d) or d < cfg.carry_margin:
                     raise PlanningError(f"the carried tuber meets {n} {h * 1e3:.0f} mm up the lift "
                                         f"({d * 1e3:+.1f} mm)")
                 if h >= length:

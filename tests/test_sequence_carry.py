@@ -158,3 +158,11 @@ def test_a_sliver_is_carried_as_a_whole_tuber_and_skipped_when_that_cannot_fit(a
     assert rec.status == "skipped" and "does not fit in the crate" in rec.reason, rec.reason
     fits = SequencePlanner("fr3", "fr3_bed", SequenceConfig(max_tuber_length=0.0)).plan([thin], obstacles=[ob])
     assert fits.picks[0].status == "picked", fits.picks[0].reason
+
+
+def test_the_carry_margin_must_be_positive():
+    """The lift's conservative advancement steps by at least half the margin: 0 would creep."""
+    from sp_motion.errors import InputError
+
+    with pytest.raises(InputError, match="carry_margin"):
+        SequenceConfig(carry_margin=0.0)

@@ -147,9 +147,13 @@ def test_loss_matches_a_single_process_run_on_the_global_batch(ddp_run, tmp_path
     ddp = np.array(results[0]["full"]["losses"])
     assert single.shape == ddp.shape == (4,)
     rel = np.abs(ddp - single) / single
-    assert rel[0] < 1e-6, f"first step: DDP {ddp[0]} vs single {single[0]} (rel {rel[0]:.2e})"
-    assert rel.max() < 1e-4, f"per-step relative loss differences {rel}"
-    np.testing.assert_allclose(results[0]["full"]["history"], [h["loss"] for h in history], rtol=1e-4)
+    # the same loss before and after the first update: the data split, the synced BatchNorm and
+    # the gradient average are exact (a sum instead of a mean, or a rank's data twice, is off by
+    # far more); later steps only add float32 summation-order noise, which the optimizer grows
+    # (1.7e-4 by step 4 on an AMD EPYC, under 1e-4 on an Intel Xeon): bounded, not compared exactly
+    assert rel[:2].max() < 1e-6, f"first two steps: DDP {ddp[:2]} vs single {single[:2]} (rel {rel[:2]})"
+    assert rel.max() < 1e-3, f"per-step relative loss differences {rel}"
+    np.testing.assert_allclose(results[0]["full"]["history"], [h["loss"] for h in history], rtol=1e-3)
     # per-rank BatchNorm statistics: visibly another loss on the very first step
     nosync = results[0]["nosync"]["losses"][0]
     assert results[0]["nosync"]["sync_bn_layers"] == 0
