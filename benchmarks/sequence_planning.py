@@ -22,9 +22,9 @@ depth=data.depth_m)``. Measured:
     mesh already meets where it lay ("rest contacts", counted) are left out of that until the TCP
     has risen by its gt width: a tuber beside it is left behind by then, one lying on it is not.
     The generator does not know the cell: a tuber whose mesh lies through the crate's floor or
-    under a wall (no real one can) is not judged against the crate (counted). The planner's own bodies are not
-    used here. A picked tuber's mesh is gone from the bed from its lift start on; during its
-    own pick the hand and fingers may touch it (the arm links may not). A bounding sphere vs
+    under a wall (no real one can) is not judged against the crate (counted). The planner's own
+    bodies are not used here. A picked tuber's mesh is gone from the bed from its lift start on;
+    during its own pick the hand and fingers may touch it (the arm links may not). A bounding sphere vs
     AABB broad phase selects the pairs handed to ``coal.collide``. Counted as samples in
     collision (and events: runs of them).
 (c) **limit violations**: ``sp_motion.validate.validate_trajectory(traj, limits, dt=1e-3)`` again.

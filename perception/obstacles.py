@@ -323,23 +323,23 @@ class OpenEnd:
 def _hidden_run(camera: Camera, depth_m: np.ndarray, plane, height: float, own: np.ndarray,
                 start: np.ndarray, direction: np.ndarray, max_px: int) -> int | None:
     """Pixels walked from ``start`` along ``direction`` while what is seen is raised above the
-    soil (or has no depth); None when the walk leaves the image first."""
+    soil (or has no depth); None when the walk leaves the image first. (A tuber lying there is
+    walked over too: a tuber split in two by a leaf or straw across it is seen as two pieces,
+    and the hidden part goes on under that one's outline.)"""
     h, w = depth_m.shape
-    for k in range(1, max_px + 1):
-        u, v = np.rint(start + k * direction).astype(int)
-        if not (0 <= u < w and 0 <= v < h):
-            return None
-        if own[v, u]:
-            continue
-        # (a tuber lying there is walked over too: a tuber split in two by a leaf or straw across
-        # it is seen as two pieces, and the hidden part goes on under that one's outline)
-        z = depth_m[v, u]
-        if np.isfinite(z):
-            P = _pixels_to_base(camera, depth_m, np.array([v]), np.array([u]))
-            up = float(plane.height(P)[0]) if plane is not None else float(P[0, 2])
-            if up <= height:
-                return k - 1  # the soil is seen here
-    return max_px
+    k = np.arange(1, max_px + 1)
+    u, v = np.rint(start[:, None] + direction[:, None] * k).astype(int)
+    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    n_in = int(np.argmin(inside)) if not inside.all() else k.size  # steps before it leaves the image
+    u, v = u[:n_in], v[:n_in]
+    cand = np.flatnonzero(~own[v, u] & np.isfinite(depth_m[v, u]))
+    if cand.size:
+        P = _pixels_to_base(camera, depth_m, v[cand], u[cand])
+        up = plane.height(P) if plane is not None else P[:, 2]
+        soil = cand[up <= height]
+        if soil.size:
+            return int(soil[0])  # the soil is seen at step soil[0] + 1
+    return None if n_in < k.size else max_px
 
 
 def open_ends(det, camera: Camera, depth: np.ndarray, plane: SoilPlane | None = None, *, ring_px: int = 3,

@@ -240,7 +240,7 @@ class SequencePlanner:
         self._ompl_ms = 0.0
         self._placed: list[tuple[np.ndarray, float]] = []  # tubers in the crate: (points, radius)
         self._crate_bodies: list[CrateBody] = []
-        self._open: dict[int, list] = {}  # detection -> its OpenEnds (outline ends that may hide more of it)
+        self._open_view = None  # this frame's camera, depth, soil plane and beside-masks (open ends)
         self._elevated: set[str] = set()
         self._bodies: dict[str, tuple] = {}
 
@@ -419,7 +419,7 @@ class SequencePlanner:
         self._setup_scene(tubers, others)
         self._elevated = {_tuber_name(i) for i in range(len(dets))  # lying on something (see top_first)
                           if _elevation(dets[i], self.cell.ground_z) > cfg.on_top_height}
-        self._open = self._open_ends(detections, dets, depth)
+        self._open_view = self._open_end_view(detections, dets, depth)
         self._placed = []
         self._crate_bodies = list(crate)
         with self.checker.batch():
@@ -484,24 +484,34 @@ class SequencePlanner:
                             obstacles=list(obstacles), timing_ms=timing, validation=report,
                             crate=list(self._crate_bodies))
 
-    def _open_ends(self, result, dets, depth) -> dict[int, list]:
-        """Per detection index, the ends of its outline that may hide more of it
-        (:class:`perception.obstacles.OpenEnd`; none known without the depth image and camera)."""
+    def _open_end_view(self, result, dets, depth):
+        """What :meth:`_open_ends` needs from this frame — (camera, depth, soil plane, the masks
+        that cannot hide a tuber) — or None without the depth image and the camera."""
         camera = getattr(result, "camera", None)
         if depth is None or camera is None or not getattr(camera, "has_extrinsics", False):
-            return {}
-        from perception.obstacles import SoilPlane, open_ends
+            return None
+        from perception.obstacles import SoilPlane
 
         plane = SoilPlane(np.array([0.0, 0.0, 1.0]), float(self.cell.ground_z))
         shape = np.asarray(depth).shape[:2]
-        seen = [i for i, d in enumerate(dets) if getattr(d, "instance", None) is not None]
         # a tuber lying on the soil beside an end does not hide anything there (one lying on
         # something, top_first's rule, may lie over it); a tuber's own mask is never in its ring
         beside = np.zeros(shape, bool)
-        for i in seen:
-            if _tuber_name(i) not in self._elevated:
-                beside |= dets[i].instance.full_mask(shape)
-        return {i: open_ends(dets[i], camera, depth, plane, beside=beside) for i in seen}
+        for i, d in enumerate(dets):
+            if getattr(d, "instance", None) is not None and _tuber_name(i) not in self._elevated:
+                beside |= d.instance.full_mask(shape)
+        return camera, depth, plane, beside
+
+    def _open_ends(self, det) -> list:
+        """The ends of a detection's outline that may hide more of it
+        (:class:`perception.obstacles.OpenEnd`; none known without the depth image and camera).
+        Asked only for a tuber whose pick was planned: most detections never get that far."""
+        if self._open_view is None or getattr(det, "instance", None) is None:
+            return []
+        from perception.obstacles import open_ends
+
+        camera, depth, plane, beside = self._open_view
+        return open_ends(det, camera, depth, plane, beside=beside)
 
     def _carried_obstacle(self, i: int, obstacle, det):
         """The body carried from the lift on: tuber ``i``'s obstacle, lengthened at each end that
@@ -524,7 +534,7 @@ class SequencePlanner:
         ext = [0.0, 0.0]  # lengthening at p0, p1 (m)
         if det.width_m is not None and det.width_m < cfg.min_whole_width:
             ext = [grow, grow]
-        for e in self._open.get(i, []):
+        for e in self._open_ends(det):
             k = int(np.linalg.norm(e.point - p1) < np.linalg.norm(e.point - p0))
             ext[k] = max(ext[k], grow if e.hidden is None else min(grow, e.hidden + 0.01))
         if not any(ext):

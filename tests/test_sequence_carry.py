@@ -129,7 +129,7 @@ def test_open_ends_see_what_lies_beyond_an_end(demo, alone):
 
     cfg = SequenceConfig(max_tuber_length=ob.length + 2 * ob.radius + 0.04)
     planner = SequencePlanner("fr3", "fr3_bed", cfg)
-    planner._open = {0: [new]}
+    planner._open_ends = lambda d: [new]  # this end only (the other may be open in the demo already)
     carried = planner._carried_obstacle(0, ob, det)
     assert carried.length == pytest.approx(ob.length + 0.04, abs=0.005)
     assert carried.radius >= ob.radius
@@ -143,7 +143,7 @@ def test_open_ends_see_what_lies_beyond_an_end(demo, alone):
     assert min(np.linalg.norm(q - far_old) for q in (q0, q1)) < 0.005
     assert min(np.linalg.norm(q - near_new) for q in (q0, q1)) > 0.035
     # without an open end (and wide enough to be a whole tuber) nothing changes
-    planner._open = {}
+    planner._open_ends = lambda d: []
     assert planner._carried_obstacle(0, ob, det) is ob
 
 
