@@ -2,7 +2,7 @@
 validated :class:`PickPlan`.
 
 Stages (each a module of its own):
-  targets    grasp -> candidate TCP poses (nominal + 180° flip, optional tilt/yaw offsets)
+  targets    grasp -> candidate TCP poses (nominal + 180° flip, optional tilt/yaw/slide offsets)
   ik         pre-grasp IK per candidate (placo QP, several seeds); rank by joint-space cost
   cartesian  approach (pre-grasp -> grasp) and lift (grasp -> +z) as straight TCP lines
   collision  self / ground (/ scene) checks along the transfer and the timed lines
@@ -11,7 +11,8 @@ Stages (each a module of its own):
 
 Only the best-ranked candidate is carried through the later stages; the next one is tried if
 it fails there. Candidates of tier 1/2 (tilt / yaw offsets) are only looked at when every
-tier-0 candidate (nominal, flip) failed.
+tier-0 candidate (nominal, flip) failed, and those of tiers 3+ (the grasp point slid along the
+object axis, nearest first) when every one before them failed.
 """
 
 from __future__ import annotations
@@ -70,7 +71,9 @@ class PlanConfig(ConfigModel):
     (optional world offset after the lift, m).
     Approach: ``approach_mode`` "top_down" | "camera_ray" | "vector" (``approach_vector``),
     ``approach_tilt_deg``; candidates: ``symmetric`` (try the 180° flip), ``tilt_offsets_deg``
-    (about the object axis), ``yaw_offsets_deg`` (about the approach; relaxes closing ⟂ axis).
+    (about the object axis), ``yaw_offsets_deg`` (about the approach; relaxes closing ⟂ axis),
+    ``slide_offsets_m`` (the grasp point moved along the object axis, m; each tried with every
+    orientation above, within 30 % of the tuber's length from its middle).
     Speed: ``cartesian_speed`` (TCP cap on approach/lift/retreat, m/s), ``velocity_scaling`` /
     ``acceleration_scaling`` (fractions of the datasheet limits, (0, 1]).
     Collision: ``check_collisions``, ``collision_margin`` (m, robot vs ground/scene),
@@ -108,6 +111,7 @@ class PlanConfig(ConfigModel):
     symmetric: bool = True
     tilt_offsets_deg: list[Finite] = Field(default_factory=lambda: [20.0, -20.0])
     yaw_offsets_deg: list[Finite] = Field(default_factory=list)
+    slide_offsets_m: list[Finite] = Field(default_factory=list)
     cartesian_speed: Positive = 0.25
     velocity_scaling: Fraction = 1.0
     acceleration_scaling: Fraction = 1.0
@@ -190,7 +194,8 @@ class CandidateOutcome:
     def to_dict(self) -> dict[str, Any]:
         return {"name": self.name, "status": self.status, "reason": self.reason, "cost": self.cost,
                 "approach_distance": self.approach_distance, "flip": self.candidate.flip,
-                "tilt_deg": math.degrees(self.candidate.tilt), "yaw_deg": math.degrees(self.candidate.yaw)}
+                "tilt_deg": math.degrees(self.candidate.tilt), "yaw_deg": math.degrees(self.candidate.yaw),
+                "slide_m": self.candidate.slide}
 
 
 @dataclass(kw_only=True)
@@ -534,7 +539,7 @@ class PickPlanner:
             grasp, approach_mode=c.approach_mode, approach_vector=c.approach_vector,
             approach_tilt=math.radians(c.approach_tilt_deg), symmetric=c.symmetric,
             tilt_offsets=[math.radians(a) for a in c.tilt_offsets_deg],
-            yaw_offsets=[math.radians(a) for a in c.yaw_offsets_deg])
+            yaw_offsets=[math.radians(a) for a in c.yaw_offsets_deg], slide_offsets=c.slide_offsets_m)
         outcomes = {id(k): CandidateOutcome(k, "not evaluated", "an earlier tier succeeded") for k in cands}
         seeds = seeds_for(robot, q_start, n_random=c.ik_random_seeds, rng=0)
         clock.add("candidates", t)

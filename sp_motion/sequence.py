@@ -50,7 +50,8 @@ ORDER_STRATEGIES: tuple[str, ...] = get_args(OrderStrategy)
 #: What became of a tuber.
 PickStatus = Literal["picked", "skipped"]
 #: The single-pick parameters :class:`SequencePlanner` uses when it is given no PlanConfig.
-SEQUENCE_PLAN_DEFAULTS: dict[str, Any] = {"yaw_offsets_deg": [25.0, -25.0, 50.0, -50.0]}
+SEQUENCE_PLAN_DEFAULTS: dict[str, Any] = {"yaw_offsets_deg": [25.0, -25.0, 50.0, -50.0],
+                                         "slide_offsets_m": [0.02, -0.02, 0.04, -0.04]}
 #: Pieces of one pick-and-place, in order.
 SEQUENCE_SEGMENTS = ("transfer", "approach", "grasp", "lift", "transfer_place", "place", "release",
                      "retreat")

@@ -7,7 +7,10 @@ For an object axis u and an approach direction a, the closing axis is y = (a × 
 is perpendicular to both, so the fingers close across the object. The axis' 180° symmetry gives
 a second candidate, the frame turned by π about the approach (y → −y). Tilt offsets turn the
 whole frame about the object axis (the approach leans sideways, y stays ⟂ u); yaw offsets turn it
-about the approach (y leaves ⟂ u by that angle: an explicit relaxation, off by default).
+about the approach (y leaves ⟂ u by that angle: an explicit relaxation, off by default). Slide
+offsets move the grasp point along the object axis (every orientation again, one tier per
+distance): where a neighbour lies against the tuber's middle, a finger may still fit beside it
+nearer an end.
 """
 
 from __future__ import annotations
@@ -100,8 +103,9 @@ class GraspCandidate:
     """One way to take the grasp: ``pose`` = ``world_T_tcp`` at the grasp point.
 
     ``flip``: turned by π about the approach (axis symmetry). ``tilt`` / ``yaw``: offsets in rad
-    about the object axis / the approach. ``tier``: candidates of a lower tier are preferred; the
-    planner only evaluates a tier if every candidate of the tiers before it failed.
+    about the object axis / the approach. ``slide``: how far (m, base frame) the grasp point was
+    moved along the object axis. ``tier``: candidates of a lower tier are preferred; the planner
+    only evaluates a tier if every candidate of the tiers before it failed.
     """
 
     name: str
@@ -110,6 +114,7 @@ class GraspCandidate:
     tilt: float = 0.0
     yaw: float = 0.0
     tier: int = 0
+    slide: float = 0.0
 
     @property
     def approach(self) -> np.ndarray:
@@ -122,13 +127,21 @@ class GraspCandidate:
         return self.pose.rotation[:, 1].copy()
 
 
+#: A slid grasp point stays within this fraction of the tuber's length from its middle, so
+#: the fingers close on its body, not on a tapering tip.
+MAX_SLIDE_FRACTION = 0.3
+
+
 def grasp_candidates(grasp: Grasp, *, approach_mode: ApproachMode = "top_down", approach_vector=None,
-                     approach_tilt: float = 0.0, tilt_offsets=(), yaw_offsets=(),
+                     approach_tilt: float = 0.0, tilt_offsets=(), yaw_offsets=(), slide_offsets=(),
                      symmetric: bool = True) -> list[GraspCandidate]:
     """Candidate grasp poses: {nominal, flipped} × offsets, tier 0 = no offset.
 
     Angles in rad. ``tilt_offsets`` / ``yaw_offsets`` are extra angles (non-zero ones form tier 1,
-    tilt first, then tier 2 for yaw); 0 is always included.
+    tilt first, then tier 2 for yaw); 0 is always included. ``slide_offsets`` (m along the
+    object axis): each distance gives every candidate above again at the moved point, one tier
+    per distance (nearest first, after tier 2); offsets beyond ``MAX_SLIDE_FRACTION`` of
+    ``grasp.length`` from the middle, or any when the length is unknown, are left out.
     """
     a0 = approach_direction(grasp, approach_mode, approach_vector, approach_tilt)
     base = grasp_frame(grasp.point, grasp.axis, a0)
@@ -136,21 +149,30 @@ def grasp_candidates(grasp: Grasp, *, approach_mode: ApproachMode = "top_down", 
     offsets = [(0.0, 0.0, 0)]
     offsets += [(float(t), 0.0, 1) for t in tilt_offsets if abs(float(t)) > 1e-12]
     offsets += [(0.0, float(y), 2) for y in yaw_offsets if abs(float(y)) > 1e-12]
+    limit = MAX_SLIDE_FRACTION * grasp.length if grasp.length else 0.0
+    slides = [float(s) for s in slide_offsets if 1e-12 < abs(float(s)) <= limit + 1e-12]
+    dist = sorted({round(abs(s), 9) for s in slides})
+    points = [(0.0, 0)] + [(s, 3 + dist.index(round(abs(s), 9))) for s in slides]
     out: list[GraspCandidate] = []
-    for tilt, yaw, tier in offsets:
-        for flip in ((False, True) if symmetric else (False,)):
-            R = base.rotation
-            if tilt:
-                R = _rot(hinge, tilt) @ R
-            turn = yaw + (math.pi if flip else 0.0)
-            if turn:
-                R = R @ _rot([0.0, 0.0, 1.0], turn)  # about the tool's own z (approach)
-            name = ("flip" if flip else "nominal")
-            if tilt:
-                name += f"_tilt{math.degrees(tilt):+.0f}"
-            if yaw:
-                name += f"_yaw{math.degrees(yaw):+.0f}"
-            out.append(GraspCandidate(name, pin.SE3(R, grasp.point.copy()), flip, tilt, yaw, tier))
+    for slide, slide_tier in points:
+        pose0 = base if not slide else pin.SE3(base.rotation, grasp.point + slide * grasp.axis)
+        for tilt, yaw, tier in offsets:
+            for flip in ((False, True) if symmetric else (False,)):
+                R = pose0.rotation
+                if tilt:
+                    R = _rot(hinge, tilt) @ R
+                turn = yaw + (math.pi if flip else 0.0)
+                if turn:
+                    R = R @ _rot([0.0, 0.0, 1.0], turn)  # about the tool's own z (approach)
+                name = ("flip" if flip else "nominal")
+                if tilt:
+                    name += f"_tilt{math.degrees(tilt):+.0f}"
+                if yaw:
+                    name += f"_yaw{math.degrees(yaw):+.0f}"
+                if slide:
+                    name += f"_slide{slide * 1e3:+.0f}mm"
+                out.append(GraspCandidate(name, pin.SE3(R, pose0.translation.copy()), flip, tilt, yaw,
+                                          slide_tier or tier, slide))
     return out
 
 

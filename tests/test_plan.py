@@ -344,3 +344,48 @@ def test_pick_plan_is_built_by_keyword_only():
     again = PickPlan(**{f.name: getattr(plan, f.name) for f in dataclasses.fields(PickPlan)})
     assert again.duration == plan.duration and again.validation is plan.validation
     assert all(f.kw_only for f in dataclasses.fields(PickPlan))
+
+
+def test_a_grasp_point_slid_along_the_tuber_clears_neighbours_against_its_middle():
+    """Two neighbours lie against the middle of the tuber, one on each side: no orientation at
+    the grasp point fits a finger (the planner says so), a point slid along the axis does. The
+    chosen plan's TCP at the grasp (forward kinematics) is that slid point, and the robot's exact
+    meshes keep off both neighbours all through approach, grasp and lift."""
+    import coal
+    from exact_check import ExactChecker
+
+    robot = load_robot("fr3")
+    g = Grasp([0.5, 0.0, 0.025], [1, 0, 0], width=0.05, length=0.25)
+    boxes = [(f"neighbour{s:+d}", np.array([0.05, 0.03, 0.05]), pin.SE3(np.eye(3), np.array([0.5, s * 0.05, 0.025])))
+             for s in (1, -1)]
+
+    def planner(slides):
+        p = PickPlanner(robot, PlanConfig(yaw_offsets_deg=[25, -25, 50, -50], slide_offsets_m=slides))
+        for name, size, M in boxes:
+            p.collision.add_box(name, size, M, margin=0.01)
+        return p
+
+    with pytest.raises(NoFeasibleCandidateError, match="neighbour"):
+        planner([]).plan(g)
+    plan = planner([0.03, -0.03, 0.06, -0.06]).plan(g)
+    assert abs(plan.candidate.slide) == pytest.approx(0.06)
+    q_grasp = plan.trajectory.sample(np.array([plan.segment("grasp").t_start]))[0][0]
+    np.testing.assert_allclose(_tcp(robot, [q_grasp])[0][:3, 3], g.point + plan.candidate.slide * g.axis, atol=1e-3)
+
+    ex = ExactChecker(robot)
+    data, gd = robot.model.createData(), pin.GeometryData(ex.gm)
+    t0, t1 = plan.segment("approach").t_start, plan.segment("lift").t_end
+    req = coal.DistanceRequest()
+    closest = np.inf
+    for q in plan.trajectory.sample(np.arange(t0, t1, 0.002))[0]:
+        pin.forwardKinematics(robot.model, data, q)
+        pin.updateGeometryPlacements(robot.model, data, ex.gm, gd)
+        for k, go in enumerate(ex.gm.geometryObjects):
+            if not ex.moving[k]:
+                continue
+            M = gd.oMg[k]
+            for _, size, B in boxes:
+                d = coal.distance(go.geometry, coal.Transform3s(M.rotation, M.translation), coal.Box(*size),
+                                  coal.Transform3s(B.rotation, B.translation), req, coal.DistanceResult())
+                closest = min(closest, d)
+    assert closest > 0.0

@@ -131,3 +131,27 @@ def test_grasp_dict_round_trip():
 def test_bad_grasp_dicts_are_input_errors(d, match):
     with pytest.raises(InputError, match=match):
         Grasp.from_dict(d)
+
+
+def test_slide_offsets_move_the_point_along_the_axis_one_tier_per_distance():
+    axis = np.array([1.0, 1.0, 0.2]) / np.linalg.norm([1.0, 1.0, 0.2])
+    g = Grasp([0.5, 0.0, 0.03], axis, length=0.20)
+    base = grasp_candidates(g, tilt_offsets=[math.radians(20)], yaw_offsets=[math.radians(25)])
+    cands = grasp_candidates(g, tilt_offsets=[math.radians(20)], yaw_offsets=[math.radians(25)],
+                             slide_offsets=[0.04, -0.02, 0.02, 0.07])  # 0.07 > 0.3 L: left out
+    assert len(cands) == 4 * len(base)
+    assert [c.name for c in cands[:len(base)]] == [c.name for c in base]
+    by_slide = {}
+    for c in cands[len(base):]:
+        by_slide.setdefault(round(c.slide, 6), []).append(c)
+    assert sorted(by_slide) == [-0.02, 0.02, 0.04]
+    assert {c.tier for c in by_slide[0.02]} == {c.tier for c in by_slide[-0.02]} == {3}
+    assert {c.tier for c in by_slide[0.04]} == {4}
+    for s, group in by_slide.items():
+        assert [c.name.split("_slide")[0] for c in group] == [c.name for c in base]
+        for c, b in zip(group, base, strict=True):
+            np.testing.assert_allclose(c.pose.translation, g.point + s * axis, atol=1e-12)
+            np.testing.assert_allclose(c.pose.rotation, b.pose.rotation, atol=1e-12)
+            assert f"_slide{s * 1e3:+.0f}mm" in c.name
+    # without a length nothing may slide (the point could leave the tuber)
+    assert len(grasp_candidates(Grasp([0.5, 0.0, 0.03], axis), slide_offsets=[0.02])) == 2
