@@ -243,6 +243,7 @@ class SequencePlanner:
         self._crate_bodies: list[CrateBody] = []
         self._open_view = None  # this frame's camera, depth, soil plane and beside-masks (open ends)
         self._elevated: set[str] = set()
+        self._bottom: dict[str, float] = {}  # tuber name -> its bottom's height above the soil (m)
         self._bodies: dict[str, tuple] = {}
 
     # --- pieces ----------------------------------------------------------------------------
@@ -418,8 +419,8 @@ class SequencePlanner:
         others = [o for o in obstacles if not (o.kind == "tuber" and o.detection_index is not None)]
         q0 = validate_start(robot, self.q_home if q_start is None else q_start)
         self._setup_scene(tubers, others)
-        self._elevated = {_tuber_name(i) for i in range(len(dets))  # lying on something (see top_first)
-                          if _elevation(dets[i], self.cell.ground_z) > cfg.on_top_height}
+        self._bottom = {_tuber_name(i): _elevation(d, self.cell.ground_z) for i, d in enumerate(dets)}
+        self._elevated = {n for n, e in self._bottom.items() if e > cfg.on_top_height}  # lying on something
         self._open_view = self._open_end_view(detections, dets, depth)
         self._placed = []
         self._crate_bodies = list(crate)
@@ -738,7 +739,9 @@ class SequencePlanner:
         the soil or on what it touches, and the straight lift up leaves what lies beside it or
         under it. A touching tuber that itself lies on something (its bottom, the visible top
         minus its width, more than ``on_top_height`` above the soil: the ``top_first`` rule)
-        would be lifted with it. Raises PlanningError (the retry at the end finds that one gone
+        and lies higher than this one (its bottom more than ``on_top_height`` above this one's)
+        would be lifted with it; two lying side by side on a third are left apart like two on
+        the soil. Raises PlanningError (the retry at the end finds that one gone
         when it was picked). The robot's own links were checked along the lift by the picker."""
         import coal
 
@@ -760,7 +763,8 @@ class SequencePlanner:
         present = set(self.checker.objects)
         scene = {n: b for n, b in self._bodies.items() if n in present}
         touching = {n for n, (g2, M2) in scene.items() if distance(0.0, g2, M2) < 2 * cfg.carry_margin}
-        on_it = sorted(touching & self._elevated)
+        mine = self._bottom.get(name, 0.0)
+        on_it = sorted(n for n in touching & self._elevated if self._bottom[n] > mine + cfg.on_top_height)
         if on_it:
             raise PlanningError(f"{on_it[0]} lies on it (it would be lifted with it)")
         others = [(n, b) for n, b in scene.items() if n not in touching]

@@ -37,7 +37,8 @@ class Tolerances:
     ``q`` (rad) on position limits; ``rel`` relative slack on velocity/acceleration limits;
     ``fd_vel`` / ``fd_acc`` slack of the finite-difference brackets as fractions of qd_max /
     qdd_max (the velocity bracket also allows the qdd_max·dt/4 that a velocity peak inside an
-    interval can add); ``rest`` (fraction of qd_max) for "at rest" at both ends.
+    interval can add, and with ``check_jerk`` the acceleration bracket the qddd_max·dt/4 of an
+    acceleration peak or dip); ``rest`` (fraction of qd_max) for "at rest" at both ends.
     """
 
     q: float = 1e-7
@@ -167,6 +168,12 @@ def validate_samples(t, q, qd, qdd, limits: JointLimits, *, joint_names=None,
     ea = bracket_excess(dqd, qdd)
     ea_max = _colmax(ea)
     tol_a = tol.fd_acc * limits.qdd_max
+    if check_jerk:
+        # likewise qdd may dip inside an interval (a jerk-limited law coming to rest and starting
+        # again within one sample step: a V with slopes ±qddd_max): the mean then leaves the end
+        # values by <= qddd_max·h/4. Found at a rest-to-rest junction (transfer_place -> place),
+        # joint 6: ends +2.32 rad/s², mean +1.16, jerk 4.6e3 of 5e3 rad/s³.
+        tol_a = tol_a + 0.25 * h_max * limits.qddd_max * (1 + tol.rel)
     if np.any(ea_max > tol_a):
         k, j = _first(ea > tol_a)
         _fail("acceleration inconsistent with velocities: mean acceleration - qdd", j, t[k],

@@ -77,6 +77,13 @@ def test_the_lift_leaves_a_neighbour_beside_it_and_refuses_one_lying_on_it(alone
     rec = next(p for p in on_top.picks if p.tuber == 0)
     assert rec.status == "skipped" and "tuber:1 lies on it" in rec.reason, rec.reason
     assert rec.reason.startswith("lift:")
+    # both lying as high, side by side on something else: the lift leaves the neighbour there
+    raised = dataclasses.replace(det, point_base=det.point_base + np.array([0.0, 0.0, 0.05]))
+    up = np.array([0.0, 0.0, 0.05])
+    bodies = [dataclasses.replace(o, centre=o.centre + up) for o in (ob, other)]
+    side = SequencePlanner("fr3", "fr3_bed", cfg).plan([raised, _neighbour_detection(det, 0.05)], obstacles=bodies)
+    rec = next(p for p in side.picks if p.tuber == 0)
+    assert rec.status == "picked", rec.reason
 
 
 def test_the_lift_refuses_a_neighbour_it_would_rise_into(alone):

@@ -118,3 +118,22 @@ def test_zero_duration_trajectory_is_valid_at_rest():
     qd = qd + 0.1
     with pytest.raises(ValidationError, match="rest|inconsistent"):
         validate_samples(t, q, qd, qdd, LIM)
+
+
+def test_acceleration_dipping_to_zero_inside_a_sample_step_is_consistent():
+    """Out and back, rest to rest: the jerk-limited acceleration ramps to 0 at the junction and
+    away again (a V). Sampled so the junction lies mid-step, the mean acceleration over that
+    step is half the end values' — outside their range by more than fd_acc·qdd_max, yet within
+    the qddd_max·dt/4 that a jerk-limited law can dip. A real mismatch is still caught."""
+    q0, q1 = np.zeros(NQ), np.array([0.5, -0.4, 0.8])
+    traj = Trajectory.from_pieces([("out", time_path(np.array([q0, q1]), LIM)),
+                                   ("back", time_path(np.array([q1, q0]), LIM))])
+    junction = traj.segments[0].t_end
+    dt = junction / (round(junction / 0.004) + 0.5)
+    t, q, qd, qdd = traj.sample_uniform(dt)
+    k = int(np.searchsorted(t, junction)) - 1
+    mean = (qd[k + 1] - qd[k]) / dt
+    outside = np.minimum(np.abs(qdd[k]), np.abs(qdd[k + 1])) - np.abs(mean)
+    assert np.any(outside > Tolerances().fd_acc * LIM.qdd_max)  # the bracket alone would refuse it
+    validate_samples(t, q, qd, qdd, LIM)
+    _expect(t, q, qd, qdd * 0.5, "acceleration inconsistent")
