@@ -221,7 +221,7 @@ def test_crate_out_of_reach():
         cell.check_reach(robot)
     assert str(e.value) == (f"far.yaml: crate: drop point 0 at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m "
                             "is out of reach of fr3")
-    assert p[1] == pytest.approx(-1.3 - (0.30 / 2 - 0.08))  # the -y row of the 3 x 2 grid
+    assert p[1] == pytest.approx(-1.3 - (0.36 / 2 - 0.08))  # the -y row of the 3 x 3 grid
     with pytest.raises(InputError, match="out of reach of fr3"):
         load_cell(cell, robot=robot)
 
@@ -250,9 +250,9 @@ BAD = [
      "crate.wall_thickness: must be greater than 0, got 0.0"),
     ("negative floor", _set(["crate", "floor_thickness"], -0.01),
      "crate.floor_thickness: must be greater than 0, got -0.01"),
-    ("grid does not fit", _set(["place", "wall_clearance"], 0.16),
-     "place.wall_clearance: 0.16 m from each wall leaves no room for the drop grid in the crate's inner "
-     "y size 0.3 m (needs 2 × wall_clearance < 0.3 m)"),
+    ("grid does not fit", _set(["place", "wall_clearance"], 0.19),
+     "place.wall_clearance: 0.19 m from each wall leaves no room for the drop grid in the crate's inner "
+     "y size 0.36 m (needs 2 × wall_clearance < 0.36 m)"),
     ("empty grid", _set(["place", "grid"], [0, 2]),
      "place.grid[0]: must be greater than or equal to 1, got 0"),
     ("release above drop", _set(["place", "release_height"], 0.3),
@@ -263,10 +263,10 @@ BAD = [
      f"place.drop_height: 0.16 m must be at least the wall height 0.12 m + {DROP_CLEARANCE:g} m above the "
      "inner floor (the place line starts clear above the walls)"),
     ("crate on the bed", _set(["crate", "pose"], _pose(np.eye(3), [0.3, -0.3, 0.01])),
-     "crate.pose: the crate (0.42 × 0.32 m outside, centred at (0.3, -0.3) m) overlaps the pick region "
+     "crate.pose: the crate (0.52 × 0.38 m outside, centred at (0.3, -0.3) m) overlaps the pick region "
      "x [0.35, 0.65] m, y [-0.2, 0.2] m"),
-    ("turned crate corner on the bed", _set(["crate", "pose"], _pose(_rot_z(45), [0.3, -0.36, 0.01])),
-     "crate.pose: the crate (0.42 × 0.32 m outside, centred at (0.3, -0.36) m) overlaps the pick region "
+    ("turned crate corner on the bed", _set(["crate", "pose"], _pose(_rot_z(45), [0.3, -0.45, 0.01])),
+     "crate.pose: the crate (0.52 × 0.38 m outside, centred at (0.3, -0.45) m) overlaps the pick region "
      "x [0.35, 0.65] m, y [-0.2, 0.2] m"),
     ("crate below the ground", _set(["crate", "pose"], _pose(np.eye(3), [0.3, -0.45, 0.0])),
      "crate.pose: the crate's floor bottom at z = -0.01 m is below the ground (ground_z 0 m)"),

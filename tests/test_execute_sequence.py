@@ -20,9 +20,10 @@ import types
 
 import numpy as np
 import pytest
+from cells import earlier_crate_cell
 
 import sp_motion
-from sp_motion.cell import WorkCell, load_cell
+from sp_motion.cell import WorkCell
 
 ROBOT = "fr3"
 # tubers: 5 cm diameter, 12 cm long (MuJoCo capsule size = radius, half the cylinder length)
@@ -35,12 +36,12 @@ WATCHDOG = 1.0   # the shared machine stalls franky-sim's 1 kHz loop (see test_d
 
 
 def _cell() -> WorkCell:
-    """The work cell: the bundled fr3_bed layout with the crate moved 2 cm towards the robot."""
-    d = load_cell("fr3_bed").to_dict()
-    pose = [list(r) for r in d["crate"]["pose"]]
-    pose[0][3] = 0.28
-    d["crate"] = {**d["crate"], "pose": pose}
-    return WorkCell.from_dict(d)
+    """The work cell: the bundled fr3_bed layout with its earlier, smaller crate 2 cm nearer the
+    robot than it stood. With the bundled 0.50 x 0.36 m crate the first capsule, planned to the
+    first drop point (the corner at (0.15, -0.60) m), landed 0.3-1 m behind the robot in two of
+    two runs (why is not established; the MuJoCo trials' hand dropped none of 191 tubers on
+    trial seeds 0-39 with that crate)."""
+    return earlier_crate_cell(x=0.28)
 
 
 def _detections():

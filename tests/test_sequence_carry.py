@@ -10,6 +10,7 @@ import dataclasses
 import coal
 import numpy as np
 import pytest
+from cells import earlier_crate_cell
 
 from perception.camera import Camera
 from perception.obstacles import Obstacle, SoilPlane, open_ends, scene_obstacles
@@ -156,14 +157,17 @@ def test_open_ends_see_what_lies_beyond_an_end(demo, alone):
 
 def test_a_sliver_is_carried_as_a_whole_tuber_and_skipped_when_that_cannot_fit(alone):
     """A detection thinner than a whole tuber is lengthened at both ends; one too long for the
-    crate is skipped with its reason, never released hanging out over a wall."""
+    crate is skipped with its reason, never released hanging out over a wall. (In the earlier,
+    smaller crate: the bundled one reaches so near this tuber that the 0.6 m body already meets
+    its floor where it lies, and the lift refuses it before the crate is asked.)"""
     det, ob = alone
     thin = dataclasses.replace(det, width_m=0.02)
-    sp = SequencePlanner("fr3", "fr3_bed", SequenceConfig(max_tuber_length=0.6, retry_skipped=False)).plan(
+    cell = earlier_crate_cell()
+    sp = SequencePlanner("fr3", cell, SequenceConfig(max_tuber_length=0.6, retry_skipped=False)).plan(
         [thin], obstacles=[ob])
     rec = sp.picks[0]
     assert rec.status == "skipped" and "does not fit in the crate" in rec.reason, rec.reason
-    fits = SequencePlanner("fr3", "fr3_bed", SequenceConfig(max_tuber_length=0.0)).plan([thin], obstacles=[ob])
+    fits = SequencePlanner("fr3", cell, SequenceConfig(max_tuber_length=0.0)).plan([thin], obstacles=[ob])
     assert fits.picks[0].status == "picked", fits.picks[0].reason
 
 

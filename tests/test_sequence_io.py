@@ -198,7 +198,7 @@ def test_pick_all_on_the_demo_scene(tmp_path, capsys):
     assert "tuber class   status" in stdout and "tubers picked and placed" in stdout
     sf = read_sequence_json(out / "sequence.json")
     assert sf.robot == "fr3" and sf.picked and sf.obstacles
-    assert sf.cell.to_dict()["crate"]["inner_size"] == [0.4, 0.3, 0.12]  # the bundled fr3_bed
+    assert sf.cell.to_dict()["crate"]["inner_size"] == [0.5, 0.36, 0.12]  # the bundled fr3_bed
     grasps = json.loads((out / "grasps.json").read_text())
     assert len(grasps["grasps"]) == len(sf.picks) and len(grasps["picks"]) == len(sf.picks)
     assert (out / "sequence.csv").read_text() == sequence_csv_text(sf)
@@ -260,7 +260,7 @@ CONTRADICTORY = {
                                      "q_start differs from the first sample points.q[0]"),
     "segments reversed": (lambda d: d["segments"].reverse(), "before the previous one ends"),
     "place beyond the grid": (lambda d: next(p for p in d["picks"] if p["place"] is not None).update(place=99),
-                              "place is 99, the cell has drop points 0..5"),
+                              "place is 99, the cell has drop points 0..8"),
 }
 
 

@@ -52,7 +52,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="join an existing Ray cluster (host:port, ray://host:port or auto) instead")
     p.add_argument("--gripper-force", type=_force, default=None,
                    help="grasp force per finger in N for every class (overrides the trial config's)")
-    p.add_argument("--config", default=None, help="plan config YAML (sp_motion.PlanConfig fields)")
+    p.add_argument("--config", default=None,
+                   help="plan config YAML (sp_motion.PlanConfig fields; default: the sequence planner's "
+                        "with finger_soil_depth 0, as the simulated soil is rigid)")
     p.add_argument("--trial-config", default=None, help="trial config YAML (sp_motion.sim.trial.TrialConfig)")
     p.add_argument("--out", required=True, type=Path, help="output folder")
     p.add_argument("--no-replays", action="store_true", help="skip the failures/*.html meshcat replays")

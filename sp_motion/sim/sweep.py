@@ -5,8 +5,8 @@ A grid (``GRID.yaml``) maps dotted field names to lists of values; the sweep run
 cartesian product (last field fastest). Field names:
 
 - ``plan.<field>``: any :class:`sp_motion.plan.PlanConfig` field (``plan.approach_distance``);
-  the base is ``--config`` or, without it, what the sequence planner uses by default
-  (``PlanConfig(**SEQUENCE_PLAN_DEFAULTS)``);
+  the base is ``--config`` or, without it, what a trial plans with by default
+  (:func:`sp_motion.sim.trial.trial_plan_config`);
 - ``policy.<field>`` / ``policy.classes.<A|B|C|unclassified|*>.<field>``: the grasp policy
   (:class:`sp_motion.grasp_policy.GraspPolicy`, ``ClassGrasp``; ``*`` sets every class);
 - ``physics.<field>``: :class:`sp_motion.sim.model.PhysicsConfig` (``physics.gripper_force``);
@@ -145,8 +145,7 @@ def _apply(base: Base, params: dict[str, Any], source: str) -> Point:
     """The configs of one point (each validated as a whole; InputError naming the point)."""
     from ..cell import WorkCell
     from ..plan import PlanConfig
-    from ..sequence import SEQUENCE_PLAN_DEFAULTS
-    from .trial import TrialConfig
+    from .trial import TrialConfig, trial_plan_config
 
     trial = base.trial.to_dict()
     plan = base.plan.to_dict() if base.plan is not None else None
@@ -156,7 +155,7 @@ def _apply(base: Base, params: dict[str, Any], source: str) -> Point:
         parts = name.split(".")
         if parts[0] == "plan":
             if plan is None:
-                plan = PlanConfig(**SEQUENCE_PLAN_DEFAULTS).to_dict()
+                plan = trial_plan_config().to_dict()
             plan[parts[1]] = value
             plan_set = True
         elif parts[0] in ("physics", "sequence"):
@@ -635,8 +634,7 @@ def best_files(doc: dict[str, Any], points: list[Point], out: Path) -> dict[str,
     ``pick-all --config``, ``trials --config``), ``best_trial.yaml`` (TrialConfig with the policy
     and physics: ``trials --trial-config``) and, when cell fields were swept, ``best_cell.yaml``
     (a cell: ``--cell`` of ``pick-all`` / ``trials``; best_trial.yaml names it)."""
-    from ..plan import PlanConfig
-    from ..sequence import SEQUENCE_PLAN_DEFAULTS
+    from .trial import trial_plan_config
 
     i = doc["best"]
     row, p = doc["points"][i], points[i]
@@ -644,7 +642,7 @@ def best_files(doc: dict[str, Any], points: list[Point], out: Path) -> dict[str,
     head = [f"sp-motion sweep best point {i} ({', '.join(f'{k}={_show(v)}' for k, v in row['params'].items())}): "
             f"success {sr} of {row['n_tubers']} visible tubers, mean cycle {row['mean_cycle_time_s']} s, "
             f"{doc['trials']} trials from seed {doc['seed']}"]
-    plan = p.plan if p.plan is not None else PlanConfig(**SEQUENCE_PLAN_DEFAULTS)
+    plan = p.plan if p.plan is not None else trial_plan_config()
     files = {"best.yaml": _yaml(plan.to_dict(), [*head, "PlanConfig: plan / pick-all / trials --config"])}
     trial = p.trial.model_copy(deep=True)
     if p.cell_changed:

@@ -39,7 +39,7 @@ from perception.geometry import SplitConfig
 from ..config import ConfigModel, Fraction, NonNegative, Positive
 from ..errors import SpMotionError
 from ..grasp_policy import GraspPolicy
-from ..sequence import SequenceConfig
+from ..sequence import SEQUENCE_PLAN_DEFAULTS, SequenceConfig
 from .model import CellModel, PhysicsConfig, check_robot
 
 Engine = Literal["mujoco", "franky-sim"]
@@ -47,6 +47,19 @@ ENGINES = ("mujoco", "franky-sim")
 REASONS = ("not_detected", "no_plan", "missed", "slipped", "dropped", "collision", "wrong_tuber",
            "disturbed_other")
 SCENE_TAG = 1400  # trial scenes are seeded (SCENE_TAG, seed): never the training sets' seeds
+#: The plan of a trial without a plan config: the sequence planner's defaults with the fingers
+#: kept out of the soil. Real soil gives way under a finger (``PlanConfig.finger_soil_depth``,
+#: 5 cm by default); the physics cell's soil is a rigid plane, where a finger pressing into it
+#: is a collision. On trial seeds 0-39 (each_pick) this turned 6 such collisions into 0 picks
+#: lost and lifted the pick rate from 56.5 to 58.1 %.
+TRIAL_PLAN_DEFAULTS: dict[str, Any] = {**SEQUENCE_PLAN_DEFAULTS, "finger_soil_depth": 0.0}
+
+
+def trial_plan_config():
+    """The :class:`sp_motion.plan.PlanConfig` a trial plans with when it is given none."""
+    from ..plan import PlanConfig
+
+    return PlanConfig(**TRIAL_PLAN_DEFAULTS)
 
 
 class TrialConfig(ConfigModel):
@@ -60,10 +73,13 @@ class TrialConfig(ConfigModel):
     engine: Engine = "mujoco"
     # "once": one image, one plan for the bed. "each_pick": after every pick the camera looks
     # again and the rest is planned again from where the arm is, into the crate as the planner
-    # left it (SequencePlan.crate). On trial seeds 0-13 "once" placed 33 of 66 visible tubers and
-    # "each_pick" 27 (the planner's stacking model fills the crate sooner when it plans one tuber
-    # at a time), so "once" is the default.
-    replan: Literal["each_pick", "once"] = "once"
+    # left it (SequencePlan.crate). A pick moves the tubers it touched: planned from the first
+    # image, the next approach may meet a neighbour that rolled (approach collisions). On trial
+    # seeds 0-39 (191 visible tubers; slide offsets, the 0.50 x 0.36 m crate) "each_pick" picked
+    # 56.5 % against 48.2 % for "once" (collisions 15 against 30), at about 1.3x the time per
+    # trial. (With the 0.30 x 0.25 m crate on seeds 0-13 "once" had placed more: the crate
+    # filled sooner one plan at a time.)
+    replan: Literal["each_pick", "once"] = "each_pick"
     n_tubers: Annotated[list[Annotated[int, Field(ge=1, le=20)]], Field(min_length=2, max_length=2)] = \
         Field(default_factory=lambda: [3, 6])  # inclusive range
     width: int = 640
@@ -175,8 +191,9 @@ def match_detections(result, instance: np.ndarray) -> dict[int, int]:
 
 def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None, remove_after_render=(),
               keep_artifacts: bool = False) -> TrialResult:
-    """Run trial ``seed`` (see the module docstring). ``remove_after_render``: tuber ids taken
-    out of the physics after the camera saw them (perception plans for a tuber that is gone)."""
+    """Run trial ``seed`` (see the module docstring). ``plan_config``: the pick parameters
+    (default :func:`trial_plan_config`). ``remove_after_render``: tuber ids taken out of the
+    physics after the camera saw them (perception plans for a tuber that is gone)."""
     from perception.scenes.generate import render_layout
 
     from ..cell import load_cell
@@ -186,6 +203,7 @@ def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None,
     from .engine import Engine as PhysicsEngine
 
     cfg = config or TrialConfig()
+    plan_config = plan_config if plan_config is not None else trial_plan_config()
     timing = {}
     t0 = time.perf_counter()
     cell = load_cell(cfg.cell)
