@@ -301,6 +301,8 @@ def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None,
             finally:
                 planning_ms += (time.perf_counter() - tq) * 1e3
             why.update(_skip_reasons(seq_k, map_k))
+        for gid in detected - set(map_k.values()):
+            why.setdefault(gid, "seen in an earlier image, not detected in the last one")
         ex = _concat(pieces) if pieces else None
         cycle = t_off
     timing["execution_s"] = time.perf_counter() - t3  # closed loop: includes the re-perception and re-planning
