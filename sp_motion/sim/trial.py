@@ -50,8 +50,8 @@ SCENE_TAG = 1400  # trial scenes are seeded (SCENE_TAG, seed): never the trainin
 #: The plan of a trial without a plan config: the sequence planner's defaults with the fingers
 #: kept out of the soil. Real soil gives way under a finger (``PlanConfig.finger_soil_depth``,
 #: 5 cm by default); the physics cell's soil is a rigid plane, where a finger pressing into it
-#: is a collision. On trial seeds 0-39 (each_pick) this turned 6 such collisions into 0 picks
-#: lost and lifted the pick rate from 56.5 to 58.1 %.
+#: is a collision. On trial seeds 0-39 (each_pick) this removed the 6 finger-soil collisions
+#: and lifted the pick rate from 56.5 to 58.1 %.
 TRIAL_PLAN_DEFAULTS: dict[str, Any] = {**SEQUENCE_PLAN_DEFAULTS, "finger_soil_depth": 0.0}
 
 
