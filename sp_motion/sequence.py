@@ -242,9 +242,13 @@ class SequencePlanner:
         self._placed: list[tuple[np.ndarray, float]] = []  # tubers in the crate: (points, radius)
         self._crate_bodies: list[CrateBody] = []
         self._open_view = None  # this frame's camera, depth, soil plane and beside-masks (open ends)
-        self._elevated: set[str] = set()
         self._bottom: dict[str, float] = {}  # tuber name -> its bottom's height above the soil (m)
         self._bodies: dict[str, tuple] = {}
+
+    @property
+    def _elevated(self) -> set[str]:
+        """The tubers lying on something (the ``top_first`` rule: bottom above ``on_top_height``)."""
+        return {n for n, e in self._bottom.items() if e > self.config.on_top_height}
 
     # --- pieces ----------------------------------------------------------------------------
     def _transfer_waypoints(self, checker, q0, q1, what: str, fingers_in_soil: bool = False) -> np.ndarray:
@@ -420,7 +424,6 @@ class SequencePlanner:
         q0 = validate_start(robot, self.q_home if q_start is None else q_start)
         self._setup_scene(tubers, others)
         self._bottom = {_tuber_name(i): _elevation(d, self.cell.ground_z) for i, d in enumerate(dets)}
-        self._elevated = {n for n, e in self._bottom.items() if e > cfg.on_top_height}  # lying on something
         self._open_view = self._open_end_view(detections, dets, depth)
         self._placed = []
         self._crate_bodies = list(crate)

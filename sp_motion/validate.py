@@ -171,8 +171,8 @@ def validate_samples(t, q, qd, qdd, limits: JointLimits, *, joint_names=None,
     if check_jerk:
         # likewise qdd may dip inside an interval (a jerk-limited law coming to rest and starting
         # again within one sample step: a V with slopes ±qddd_max): the mean then leaves the end
-        # values by <= qddd_max·h/4. Found at a rest-to-rest junction (transfer_place -> place),
-        # joint 6: ends +2.32 rad/s², mean +1.16, jerk 4.6e3 of 5e3 rad/s³.
+        # values by <= qddd_max·h/4. Found at a rest-to-rest junction (transfer_place -> place,
+        # FR3 joint 6 reversing, jerk 4.6e3 of 5e3 rad/s³): 1.10 rad/s² outside against 1.0.
         tol_a = tol_a + 0.25 * h_max * limits.qddd_max * (1 + tol.rel)
     if np.any(ea_max > tol_a):
         k, j = _first(ea > tol_a)

@@ -254,6 +254,7 @@ def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None,
     engine = PhysicsEngine(cm, contact_force=cfg.contact_force)
     cm.reset_robot(seq.q_start, width=0.08)
     detected = set(det_to_gt.values())
+    why = _skip_reasons(seq, det_to_gt)  # per tuber the latest plan's reason for skipping it
     if cfg.replan == "once":
         ex = _execute(engine, seq, windows, cfg, 0.0, None)
         cycle = float(seq.trajectory.duration)
@@ -261,7 +262,6 @@ def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None,
         # Closed loop: execute the first pick, look again, plan again from where the arm is.
         pieces, windows, t_off, attempts, crate = [], [], 0.0, {}, []
         q_cur, seq_k, res_k, map_k = seq.q_start, seq, result, det_to_gt
-        why = _skip_reasons(seq, det_to_gt)  # the latest plan's reason for each tuber it skipped
         for _ in range(2 * len(cm.tubers()) + 1):
             w = next((w for w in _windows(seq_k, map_k, body_index)), None)
             if w is None:
@@ -283,11 +283,15 @@ def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None,
             detected |= set(map_k.values())
             # A tuber tried twice is left (the sequence skips it: no detection to plan for); what the
             # camera sees in the crate is the crate's content, which the planner models already.
+            keep = []
             for i, d in enumerate(res_k.detections):
-                if attempts.get(map_k.get(i), 0) >= 2 and not in_crate(cell, d.point_base, slack=0.03):
+                if in_crate(cell, d.point_base, slack=0.03):
+                    continue
+                if attempts.get(map_k.get(i), 0) >= 2:
                     why[map_k[i]] = "tried twice (seen again on the bed after two picks of it)"
-            res_k.detections = [d for i, d in enumerate(res_k.detections) if attempts.get(map_k.get(i), 0) < 2
-                                and not in_crate(cell, d.point_base, slack=0.03)]
+                    continue
+                keep.append(d)
+            res_k.detections = keep
             map_k = match_detections(res_k, scene_k.instance)
             cfg.policy.apply_to(res_k, float(cell.ground_z))
             tq = time.perf_counter()
@@ -308,7 +312,7 @@ def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None,
     timing["execution_s"] = time.perf_counter() - t3  # closed loop: includes the re-perception and re-planning
     timing["planning_s"] = planning_ms / 1e3
     outcomes = _classify(cfg, cm, cell, gt, rest, detected, windows, ex, set(map(int, remove_after_render)),
-                         why=_skip_reasons(seq, det_to_gt) if cfg.replan == "once" else why)
+                         why=why)
     res = TrialResult(int(seed), cfg.engine, outcomes, cycle, planning_ms, timing)
     if keep_artifacts:
         res.artifacts = TrialArtifacts(layout, scene, result, seq, ex, cm, det_to_gt)
