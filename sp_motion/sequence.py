@@ -49,6 +49,7 @@ OrderStrategy = Literal["top_first", "score", "nearest"]
 ORDER_STRATEGIES: tuple[str, ...] = get_args(OrderStrategy)
 #: What became of a tuber.
 PickStatus = Literal["picked", "skipped"]
+ReleaseAboveWalls = Literal["partly_seen", "always", "never"]
 #: The single-pick parameters :class:`SequencePlanner` uses when it is given no PlanConfig.
 SEQUENCE_PLAN_DEFAULTS: dict[str, Any] = {"yaw_offsets_deg": [25.0, -25.0, 50.0, -50.0],
                                          "slide_offsets_m": [0.02, -0.02, 0.04, -0.04]}
@@ -74,7 +75,16 @@ class SequenceConfig(ConfigModel):
     cm; unbounded at the image border), by at most what would make it ``max_tuber_length`` long;
     one thinner than ``min_whole_width`` (a sliver of a tuber) by that much at both ends.
     ``release_clearance`` (m): the carried tuber's bottom is this far above the crate
-    floor when it is released. ``return_home``: end at the cell's home posture. ``transfer``: the
+    floor when it is released. ``release_above_walls``: "partly_seen" (default) releases a tuber
+    that may be longer than was seen — its outline is no whole tuber's shape (``unclassified``:
+    a piece, or cut by the image border), it has an open end, or it is a sliver — with its
+    carried body's bottom ``release_clearance`` above the crate walls instead, so that what is
+    not seen of it cannot meet a wall on the way down (it drops the rest); "always" does that
+    for every tuber, "never" for none. Why: on 50 generated scenes, 12 of 80 picked tubers had
+    ground-truth mesh more than 9 mm outside the carried body (up to 22 cm; 11 unclassified),
+    and three of them met a crate wall on the place line; what was outside never lay lower than
+    the body's bottom (the hidden part of a tuber lying on the soil lies on it too).
+    ``return_home``: end at the cell's home posture. ``transfer``: the
     transfer planner's parameters.
     """
 
@@ -88,6 +98,7 @@ class SequenceConfig(ConfigModel):
     max_tuber_length: NonNegative = 0.30
     min_whole_width: NonNegative = 0.03
     release_clearance: NonNegative = 0.01
+    release_above_walls: ReleaseAboveWalls = "partly_seen"
     return_home: bool = True
     transfer: TransferConfig = Field(default_factory=TransferConfig)
 
@@ -242,6 +253,7 @@ class SequencePlanner:
         self._placed: list[tuple[np.ndarray, float]] = []  # tubers in the crate: (points, radius)
         self._crate_bodies: list[CrateBody] = []
         self._open_view = None  # this frame's camera, depth, soil plane and beside-masks (open ends)
+        self._ends: dict[int, tuple] = {}
         self._bottom: dict[str, float] = {}  # tuber name -> its bottom's height above the soil (m)
         self._bodies: dict[str, tuple] = {}
 
@@ -344,14 +356,16 @@ class SequencePlanner:
         return top
 
     def _place(self, q_lift: np.ndarray, k: int, carried_height: float,
-               body=None) -> tuple[list, np.ndarray, np.ndarray]:
+               body=None, above_walls: bool = False) -> tuple[list, np.ndarray, np.ndarray]:
         """transfer_place and the place line for drop point ``k`` with the tuber attached (its
-        ``body`` for :meth:`_fit_in_crate`); returns (pieces, q at the release, TCP position)."""
+        ``body`` for :meth:`_fit_in_crate`); returns (pieces, q at the release, TCP position).
+        ``above_walls``: release with the body's bottom above the walls (``release_above_walls``)."""
         cell = self.cell
         floor_z = float(self.cell.crate_pose().translation[2])
-        release_z = max(float(cell.release_point(k)[2]), floor_z + carried_height + self.config.release_clearance)
-        drop0 = cell.drop_point(k)
         wall_top = float(cell.crate.inner_size[2])
+        lowest = floor_z + (wall_top if above_walls else 0.0)  # the body's bottom at the release, at least
+        release_z = max(float(cell.release_point(k)[2]), lowest + carried_height + self.config.release_clearance)
+        drop0 = cell.drop_point(k)
         drop_z = max(float(drop0[2]), release_z + 0.03)
         last: SpMotionError | None = None
         rotations = list(enumerate(self._place_rotations()))
@@ -370,7 +384,8 @@ class SequencePlanner:
                 # on top of the tubers already there: release with the carried body clear of them
                 top = self._stack_top(body, R, drop)
                 rz = max(release_z, top + carried_height + self.config.release_clearance)
-                if rz - carried_height > floor_z + wall_top - 0.01:  # it would not land inside the walls
+                # it would not land inside the walls (dropped from above them: it comes to rest on top)
+                if (top if above_walls else rz - carried_height) > floor_z + wall_top - 0.01:
                     last = PlanningError(f"the crate is full at drop point {k} (tubers stacked to "
                                          f"{(top - floor_z) * 1e3:.0f} mm)")
                     continue
@@ -425,6 +440,7 @@ class SequencePlanner:
         self._setup_scene(tubers, others)
         self._bottom = {_tuber_name(i): _elevation(d, self.cell.ground_z) for i, d in enumerate(dets)}
         self._open_view = self._open_end_view(detections, dets, depth)
+        self._ends = {}  # id(detection) -> (detection, its open ends): asked twice per pick
         self._placed = []
         self._crate_bodies = list(crate)
         with self.checker.batch():
@@ -515,8 +531,20 @@ class SequencePlanner:
             return []
         from perception.obstacles import open_ends
 
-        camera, depth, plane, beside = self._open_view
-        return open_ends(det, camera, depth, plane, beside=beside)
+        key = id(det)
+        if key not in self._ends:
+            camera, depth, plane, beside = self._open_view
+            self._ends[key] = (det, open_ends(det, camera, depth, plane, beside=beside))
+        return self._ends[key][1]
+
+    def _may_be_longer(self, det) -> bool:
+        """Whether the tuber may be longer than was seen (see ``release_above_walls``)."""
+        mode = self.config.release_above_walls
+        if mode != "partly_seen":
+            return mode == "always"
+        width = getattr(det, "width_m", None)
+        return (getattr(det, "shape_class", None) == "unclassified" or bool(self._open_ends(det))
+                or (width is not None and width < self.config.min_whole_width))
 
     def _carried_obstacle(self, i: int, obstacle, det):
         """The body carried from the lift on: tuber ``i``'s obstacle, lengthened at each end that
@@ -680,7 +708,8 @@ class SequencePlanner:
             last_exc: SpMotionError | None = None
             for k in points:
                 try:
-                    place_pieces, q_rel, p_rel = self._place(plan.trajectory.q_end, k, carried, body)
+                    place_pieces, q_rel, p_rel = self._place(plan.trajectory.q_end, k, carried, body,
+                                                             above_walls=self._may_be_longer(det))
                     break
                 except SpMotionError as exc:
                     last_exc = exc

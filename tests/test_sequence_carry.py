@@ -177,3 +177,40 @@ def test_the_carry_margin_must_be_positive():
 
     with pytest.raises(InputError, match="carry_margin"):
         SequenceConfig(carry_margin=0.0)
+
+
+def _body_bottom_at_release(sp, ob: Obstacle) -> float:
+    """Lowest point (world z) of ``ob`` carried rigidly with the TCP from its lift start to the
+    start of its release, by forward kinematics of the planned trajectory (not the planner's
+    own account of where it released it)."""
+    rec = sp.picked[0]
+    t = {s.name: s.t_start for s in rec.segments}
+    q = sp.trajectory.sample(np.array([t["lift"], t["release"]]))[0]
+    move = sp.robot.fk(q[1]) * sp.robot.fk(q[0]).inverse()
+    ends = np.array([move.act(p) for p in ob.segment()])
+    return float(np.min(ends[:, 2]) - ob.radius)
+
+
+@pytest.mark.parametrize("mode, shape_class, open_end, above",
+                         [("never", "unclassified", True, False), ("always", "A", False, True),
+                          ("partly_seen", "A", False, False), ("partly_seen", "unclassified", False, True),
+                          ("partly_seen", "A", True, True)])
+def test_a_tuber_that_may_be_longer_than_seen_is_released_above_the_walls(alone, mode, shape_class, open_end,
+                                                                        above):
+    """What is not seen of a partly seen tuber (an unclassified outline, an open end) cannot meet
+    a crate wall on the way down: it is released with its body above the walls; a whole one is
+    lowered into the crate."""
+    det, ob = alone
+    det = dataclasses.replace(det, shape_class=shape_class)
+    cfg = SequenceConfig(release_above_walls=mode, retry_skipped=False, max_tuber_length=0.0)
+    planner = SequencePlanner("fr3", "fr3_bed", cfg)
+    planner._open_ends = lambda d: ([object()] if open_end else [])  # only whether there is one matters here
+    sp = planner.plan([det], obstacles=[ob])
+    assert sp.picks[0].status == "picked", sp.picks[0].reason
+    cell = planner.cell
+    wall_top = float(cell.crate_pose().translation[2] + cell.crate.inner_size[2])
+    bottom = _body_bottom_at_release(sp, ob)
+    if above:
+        assert bottom >= wall_top + cfg.release_clearance - 2e-3, (bottom, wall_top)
+    else:
+        assert bottom < wall_top - 0.02, (bottom, wall_top)
