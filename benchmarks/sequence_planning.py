@@ -23,7 +23,9 @@ depth=data.depth_m)``. Measured:
     has risen by its gt width: a tuber beside it is left behind by then, one lying on it is not.
     The generator does not know the cell: a tuber whose mesh lies through the crate's floor or
     under a wall (no real one can) is not judged against the crate (counted). The planner's own
-    bodies are not used here. A picked tuber's mesh is gone from the bed from its lift start on;
+    bodies are not used here. A picked tuber's mesh is gone from the bed from its lift start on
+    (a later pick matched to it — a piece of the same tuber seen as a detection of its own —
+    carries nothing; counted);
     during its own pick the hand and fingers may touch it (the arm links may not). A bounding sphere vs
     AABB broad phase selects the pairs handed to ``coal.collide``. Counted as samples in
     collision (and events: runs of them).
@@ -36,7 +38,7 @@ depth=data.depth_m)``. Measured:
 (e) **skip reasons**: histogram of the first 40 characters.
 
 Run: ``.venv/bin/python benchmarks/sequence_planning.py [--scenes 50] [--seed 0] [--robot fr3]
-[--cell fr3_bed] [--perception mask|model] [--method centroid|auto|nearest-contour] [--data DIR]
+[--cell fr3_bed] [--perception mask|model] [--method centroid-thickest|centroid|auto|...] [--data DIR]
 [--rate 1000]``. Generation costs about
 0.5 s per scene; ``--data DIR`` generates into DIR once and reuses it afterwards.
 """
@@ -171,6 +173,7 @@ class DenseCheck:
         self.req = coal.CollisionRequest()
         self.rest_contacts = 0  # (carried, other) gt mesh pairs already meeting where the carried one lay
         self.through_crate = 0  # picked tubers whose gt mesh lies through the crate (a scene artefact)
+        self.taken_again = 0  # picks of a gt tuber an earlier pick had taken already (a piece of it)
 
     def _collide(self, g1, T1, g2, T2) -> bool:
         res = self.coal.CollisionResult()
@@ -251,6 +254,12 @@ class DenseCheck:
                 continue
             if rec.tuber not in carried_cache:
                 t_lift = min(s.t_start for s in rec.segments if s.name == "lift")
+                if gone_at.get(target, np.inf) < t_lift - 1e-9:
+                    # an earlier pick took this tuber (this detection was a piece of it): the
+                    # gripper closes on nothing here, and nothing is carried
+                    carried_cache[rec.tuber] = None
+                    self.taken_again += 1
+                    continue
                 k0 = int(np.searchsorted(ts, t_lift - 1e-12))
                 T_rest = robot.fk(q[k0])
                 carried_cache[rec.tuber] = (T_rest, set(), widths.get(target, 0.0))
@@ -266,6 +275,8 @@ class DenseCheck:
                 if any(self._collide(meshes[target][0], W, box, Tb) for _, box, Tb, _, _ in self.crate):
                     carried_cache[rec.tuber][1].add("crate")
                     self.through_crate += 1
+            if carried_cache[rec.tuber] is None:
+                continue
             T_rest, resting, width = carried_cache[rec.tuber]
             Tk = robot.fk(q[k])
             W = Tk * T_rest.inverse()
@@ -324,9 +335,10 @@ def main(argv=None) -> int:
     ap.add_argument("--robot", default="fr3")
     ap.add_argument("--cell", default="fr3_bed")
     ap.add_argument("--perception", choices=("mask", "model"), default="mask")
-    ap.add_argument("--method", choices=METHODS, default="centroid",
-                    help="grasp pixel method of perceive (default: the pipeline's, centroid; 'auto' "
-                         "takes the nearest contour point where a bent tuber's centroid is off its mask)")
+    ap.add_argument("--method", choices=METHODS, default="centroid-thickest",
+                    help="grasp pixel method of perceive (default: pick-all's, centroid-thickest: the "
+                         "thickest cross-section where a bent tuber's centroid is off its mask; centroid "
+                         "rejects those)")
     ap.add_argument("--data", type=Path, default=None, help="scene folder: reused if it holds the scenes")
     ap.add_argument("--rate", type=float, default=1000.0, help="dense check sample rate (Hz)")
     ap.add_argument("--match-radius", type=float, default=0.03)
@@ -470,6 +482,7 @@ def main(argv=None) -> int:
     row("carried tuber's rest contacts (gt meshes meeting where it lay)", checker.rest_contacts)
     row("picked tubers lying through the crate (generator ignores the cell; not judged vs the crate)",
         checker.through_crate)
+    row("picks of a gt tuber an earlier pick took already (a piece of it; nothing carried)", checker.taken_again)
     row("limit violations (validate_trajectory @ 1 kHz)", f"{len(limit_fail)} / {len(seq_s)} sequences")
     row("planning ms per pick, picked: median / p95 / max",
         f"{pct(picked_ms, 50):.1f} / {pct(picked_ms, 95):.1f} / {max(picked_ms, default=float('nan')):.1f}")

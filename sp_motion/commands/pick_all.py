@@ -32,9 +32,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cell", default=None,
                    help="work cell: bundled name (fr3_bed, panda_bed, ur5_bed) or cell YAML (default <robot>_bed)")
     p.add_argument("--order", choices=ORDER_STRATEGIES, default="top_first", help="picking order (default top_first)")
-    p.add_argument("--method", choices=METHODS, default="centroid",
-                   help="grasp pixel (perception.detect): centroid (default), nearest-contour, auto, thickest, "
-                        "centroid-thickest (the thickest cross-section where a bent tuber's centroid is off it)")
+    # centroid alone rejects every strongly bent tuber (its centroid lies off it): on 50 generated
+    # beds (benchmarks/sequence_planning.py) 11 rejected, 74 -> 77 of 103 graspable tubers planned
+    p.add_argument("--method", choices=METHODS, default="centroid-thickest",
+                   help="grasp pixel (perception.detect): centroid-thickest (default: the centroid, or the "
+                        "thickest cross-section where a bent tuber's centroid is off it), centroid (seed 000; "
+                        "rejects bent tubers), nearest-contour, auto, thickest")
     p.add_argument("--config", default=None, help="plan config YAML (sp_motion.PlanConfig fields)")
     p.add_argument("--out", required=True, type=Path, help="output folder")
     p.add_argument("--no-html", action="store_true", help="skip the meshcat HTML replay (sequence.html)")
