@@ -79,7 +79,7 @@ class SequenceConfig(ConfigModel):
     that may be longer than was seen — its outline is no whole tuber's shape (``unclassified``:
     a piece, or cut by the image border), it has an open end, or it is a sliver — with its
     carried body's bottom ``release_clearance`` above the crate walls instead, so that what is
-    not seen of it cannot meet a wall on the way down (it drops the rest); "always" does that
+    not seen of it cannot meet a wall on the way down (it falls the rest of the way); "always" does that
     for every tuber, "never" for none. Why: on 50 generated scenes, 12 of 80 picked tubers had
     ground-truth mesh more than 9 mm outside the carried body (up to 22 cm; 11 unclassified),
     and three of them met a crate wall on the place line; what was outside never lay lower than
