@@ -254,6 +254,7 @@ class SequencePlanner:
         self._crate_bodies: list[CrateBody] = []
         self._open_view = None  # this frame's camera, depth, soil plane and beside-masks (open ends)
         self._ends: dict[int, tuple] = {}
+        self._tuber_bodies: dict[str, Any] = {}  # scene tuber name -> its Obstacle
         self._bottom: dict[str, float] = {}  # tuber name -> its bottom's height above the soil (m)
         self._bodies: dict[str, tuple] = {}
 
@@ -435,6 +436,7 @@ class SequencePlanner:
         if obstacles is None:
             obstacles = self._obstacles(detections, depth)
         tubers = {o.detection_index: o for o in obstacles if o.kind == "tuber" and o.detection_index is not None}
+        self._tuber_bodies = {_tuber_name(i): o for i, o in tubers.items()}
         others = [o for o in obstacles if not (o.kind == "tuber" and o.detection_index is not None)]
         q0 = validate_start(robot, self.q_home if q_start is None else q_start)
         self._setup_scene(tubers, others)
@@ -693,7 +695,7 @@ class SequencePlanner:
                     checker.attach(name, geom, T_grasp.inverse() * M, margin=self.config.carry_margin,
                                    object_margin=self.config.carry_margin)
             if obstacle is not None:
-                self._check_carried_lift(plan, name, T_grasp.inverse() * M)
+                self._check_carried_lift(plan, name, T_grasp.inverse() * M, self._visible_points(det))
             stage = "place"
             # drop points where the crate is lowest first (an empty spot before one on top of a
             # tuber), in grid order among equals
@@ -763,7 +765,8 @@ class SequencePlanner:
         rec.timing_ms = timing
         return rec, pieces, events, retreat.q_end
 
-    def _check_carried_lift(self, plan: PickPlan, name: str, tcp_T_body: pin.SE3) -> None:
+    def _check_carried_lift(self, plan: PickPlan, name: str, tcp_T_body: pin.SE3,
+                            seen: np.ndarray | None = None) -> None:
         """The pick's lift with the tuber in the hand (attached already as ``name``, its body at
         ``tcp_T_body``): its body keeps ``carry_margin`` from the other tubers, the clutter, the
         crate and what is in it — except from the tubers and clutter it touches where it lies
@@ -772,8 +775,10 @@ class SequencePlanner:
         under it. A touching tuber that itself lies on something (its bottom, the visible top
         minus its width, more than ``on_top_height`` above the soil: the ``top_first`` rule)
         and lies higher than this one (its bottom more than ``on_top_height`` above this one's)
-        would be lifted with it; two lying side by side on a third are left apart like two on
-        the soil. Raises PlanningError (the retry at the end finds that one gone
+        would be lifted with it — if it also comes within twice ``carry_margin`` of a point seen
+        on this one (``seen``, base frame; the fitted body of a bent tuber is much larger than
+        the tuber and reaches neighbours that lie beside it); two lying side by side on a third
+        are left apart like two on the soil. Raises PlanningError (the retry at the end finds that one gone
         when it was picked). The robot's own links were checked along the lift by the picker."""
         import coal
 
@@ -796,7 +801,8 @@ class SequencePlanner:
         scene = {n: b for n, b in self._bodies.items() if n in present}
         touching = {n for n, (g2, M2) in scene.items() if distance(0.0, g2, M2) < 2 * cfg.carry_margin}
         mine = self._bottom.get(name, 0.0)
-        on_it = sorted(n for n in touching & self._elevated if self._bottom[n] > mine + cfg.on_top_height)
+        on_it = sorted(n for n in touching & self._elevated if self._bottom[n] > mine + cfg.on_top_height
+                       and (seen is None or self._gap_to_points(n, seen) < 2 * cfg.carry_margin))
         if on_it:
             raise PlanningError(f"{on_it[0]} lies on it (it would be lifted with it)")
         others = [(n, b) for n, b in scene.items() if n not in touching]
@@ -816,6 +822,24 @@ class SequencePlanner:
                 if h >= length:
                     break
                 h = min(length, h + d - 0.5 * cfg.carry_margin)
+
+    def _visible_points(self, det) -> np.ndarray | None:
+        """The tuber's deprojected mask points (base frame), or None without the images."""
+        if self._open_view is None or getattr(det, "instance", None) is None:
+            return None
+        from perception.obstacles import tuber_points
+
+        camera, depth = self._open_view[:2]
+        P = tuber_points(det, camera, depth)
+        return P if len(P) else None
+
+    def _gap_to_points(self, name: str, points: np.ndarray) -> float:
+        """Smallest distance (m, < 0 inside) from the scene tuber ``name``'s fitted body to
+        ``points``; -inf when that body is not a capsule (a hull: taken as touching)."""
+        o = self._tuber_bodies.get(name)
+        if o is None or o.shape != "capsule":
+            return -np.inf
+        return float(np.min(o.distance_to_axis(points)) - o.radius)
 
     def _restore(self, i: int, tubers: dict) -> None:
         """Put tuber ``i`` back as a plain obstacle (after a failed try)."""

@@ -13,7 +13,8 @@ import pytest
 from cells import earlier_crate_cell
 
 from perception.camera import Camera
-from perception.obstacles import Obstacle, SoilPlane, open_ends, scene_obstacles
+from perception.detect import DetectionResult
+from perception.obstacles import Obstacle, SoilPlane, open_ends, scene_obstacles, tuber_points
 from perception.scenes.io import DEMO_SCENE, load_scene
 from sp_motion.pipeline import perceive
 from sp_motion.sequence import SequenceConfig, SequencePlanner
@@ -214,3 +215,39 @@ def test_a_tuber_that_may_be_longer_than_seen_is_released_above_the_walls(alone,
         assert bottom >= wall_top + cfg.release_clearance - 2e-3, (bottom, wall_top)
     else:
         assert bottom < wall_top - 0.02, (bottom, wall_top)
+
+
+def test_a_neighbour_lies_on_the_tuber_only_where_it_meets_what_was_seen_of_it(demo, alone):
+    """A strongly bent tuber's straight capsule is far larger than the tuber: an elevated
+    neighbour touching that capsule but 2 cm or more from every point seen on the tuber (its
+    deprojected mask, from the depth image) does not lie on it; one touching the seen top does.
+    Without the depth image only the bodies are known, and both are taken as lying on it."""
+    data, result, _ = demo
+    det, ob = alone
+    fat = dataclasses.replace(ob, radius=ob.radius + 0.03)  # as a bent tuber's capsule grows by its bow
+    seen = tuber_points(det, result.camera, data.depth_m)
+    top = seen[np.argmax(seen[:, 2])]
+
+    def neighbour(centre, radius):
+        return Obstacle("tuber_1", "tuber", "capsule", centre=centre, axis=ob.axis, length=0.01, radius=radius,
+                        detection_index=1)
+
+    r = 0.01
+    on_fat = neighbour(ob.centre + np.array([0.0, 0.0, fat.radius + r - 0.002]), r)  # on the capsule's top
+    on_seen = neighbour(top + np.array([0.0, 0.0, r - 0.002]), r)  # on the highest point seen
+    assert np.min(np.linalg.norm(seen - on_fat.centre, axis=1)) - r > 0.02
+    cfg = SequenceConfig(order="score", retry_skipped=False)
+    dets = [det, _neighbour_detection(det, 0.06)]  # the neighbour lies on something (elevated)
+    frame = DetectionResult(dets, [], result.image_shape, result.camera)
+
+    def status(nb, with_depth: bool):
+        planner = SequencePlanner("fr3", "fr3_bed", cfg)
+        sp = planner.plan(frame if with_depth else dets, obstacles=[fat, nb],
+                          depth=data.depth_m if with_depth else None)
+        rec = next(p for p in sp.picks if p.tuber == 0)
+        return rec.status, rec.reason
+
+    assert status(on_fat, True)[0] == "picked", status(on_fat, True)
+    for nb, with_depth in ((on_fat, False), (on_seen, True), (on_seen, False)):
+        st, why = status(nb, with_depth)
+        assert st == "skipped" and "tuber:1 lies on it" in why, (with_depth, why)
