@@ -695,7 +695,7 @@ class SequencePlanner:
                     checker.attach(name, geom, T_grasp.inverse() * M, margin=self.config.carry_margin,
                                    object_margin=self.config.carry_margin)
             if obstacle is not None:
-                self._check_carried_lift(plan, name, T_grasp.inverse() * M, self._visible_points(det))
+                self._check_carried_lift(plan, name, T_grasp.inverse() * M, det)
             stage = "place"
             # drop points where the crate is lowest first (an empty spot before one on top of a
             # tuber), in grid order among equals
@@ -765,8 +765,7 @@ class SequencePlanner:
         rec.timing_ms = timing
         return rec, pieces, events, retreat.q_end
 
-    def _check_carried_lift(self, plan: PickPlan, name: str, tcp_T_body: pin.SE3,
-                            seen: np.ndarray | None = None) -> None:
+    def _check_carried_lift(self, plan: PickPlan, name: str, tcp_T_body: pin.SE3, det=None) -> None:
         """The pick's lift with the tuber in the hand (attached already as ``name``, its body at
         ``tcp_T_body``): its body keeps ``carry_margin`` from the other tubers, the clutter, the
         crate and what is in it — except from the tubers and clutter it touches where it lies
@@ -776,10 +775,11 @@ class SequencePlanner:
         minus its width, more than ``on_top_height`` above the soil: the ``top_first`` rule)
         and lies higher than this one (its bottom more than ``on_top_height`` above this one's)
         would be lifted with it — if it also comes within twice ``carry_margin`` of a point seen
-        on this one (``seen``, base frame; the fitted body of a bent tuber is much larger than
-        the tuber and reaches neighbours that lie beside it); two lying side by side on a third
-        are left apart like two on the soil. Raises PlanningError (the retry at the end finds that one gone
-        when it was picked). The robot's own links were checked along the lift by the picker."""
+        on this one (detection ``det``'s deprojected mask, when the images are known; the fitted
+        body of a bent tuber is much larger than the tuber and reaches neighbours that lie beside
+        it); two lying side by side on a third are left apart like two on the soil. Raises
+        PlanningError (the retry at the end finds that one gone when it was picked). The robot's
+        own links were checked along the lift by the picker."""
         import coal
 
         cfg = self.config
@@ -801,8 +801,10 @@ class SequencePlanner:
         scene = {n: b for n, b in self._bodies.items() if n in present}
         touching = {n for n, (g2, M2) in scene.items() if distance(0.0, g2, M2) < 2 * cfg.carry_margin}
         mine = self._bottom.get(name, 0.0)
-        on_it = sorted(n for n in touching & self._elevated if self._bottom[n] > mine + cfg.on_top_height
-                       and (seen is None or self._gap_to_points(n, seen) < 2 * cfg.carry_margin))
+        on_it = sorted(n for n in touching & self._elevated if self._bottom[n] > mine + cfg.on_top_height)
+        seen = self._visible_points(det) if on_it and det is not None else None  # only when asked
+        if seen is not None:
+            on_it = [n for n in on_it if self._gap_to_points(n, seen) < 2 * cfg.carry_margin]
         if on_it:
             raise PlanningError(f"{on_it[0]} lies on it (it would be lifted with it)")
         others = [(n, b) for n, b in scene.items() if n not in touching]
