@@ -253,7 +253,7 @@ class SequencePlanner:
         self._placed: list[tuple[np.ndarray, float]] = []  # tubers in the crate: (points, radius)
         self._crate_bodies: list[CrateBody] = []
         self._open_view = None  # this frame's camera, depth, soil plane and beside-masks (open ends)
-        self._ends: dict[int, tuple] = {}
+        self._ends: dict[int, tuple] = {}  # id(detection) -> (detection, its open ends), per plan
         self._tuber_bodies: dict[str, Any] = {}  # scene tuber name -> its Obstacle
         self._bottom: dict[str, float] = {}  # tuber name -> its bottom's height above the soil (m)
         self._bodies: dict[str, tuple] = {}
@@ -707,11 +707,12 @@ class SequencePlanner:
                 return round(self._stack_top(body, R0, xy), 3)
 
             points = sorted((k % n for k in range(placed, placed + n)), key=height)
+            above_walls = self._may_be_longer(det)
             last_exc: SpMotionError | None = None
             for k in points:
                 try:
                     place_pieces, q_rel, p_rel = self._place(plan.trajectory.q_end, k, carried, body,
-                                                             above_walls=self._may_be_longer(det))
+                                                             above_walls=above_walls)
                     break
                 except SpMotionError as exc:
                     last_exc = exc
