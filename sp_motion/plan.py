@@ -413,7 +413,7 @@ class PickPlanner:
         clock.add("collision", t)
 
         t = time.perf_counter()
-        open_w, grip_w = self._open_width(grasp), self._grip_width(grasp)
+        open_w, grip_w = self._open_width(grasp, cand), self._grip_width(grasp)
         pieces = [("transfer", piece) for leg in transfer
                   for piece in time_polyline(leg, lim, self.collision, gridpoints=gp, safety=sf)]
         pieces.append(("approach", timed["approach"]))
@@ -427,12 +427,25 @@ class PickPlanner:
                      **{k: v.q for k, v in lines.items()}}
         return traj, events, poses, waypoints
 
-    def _open_width(self, grasp: Grasp) -> float:
-        """Opening before the approach (m): object width + margin, or fully open if unknown."""
+    def _open_width(self, grasp: Grasp, cand: GraspCandidate | None = None) -> float:
+        """Opening before the approach (m): what lies between the fingers (the object's width,
+        or its extent along a yawed candidate's closing axis) + margin; fully open if unknown."""
         g = self.robot.gripper
-        if grasp.width is None:
+        across = cand.across if cand is not None and cand.across is not None else grasp.width
+        if across is None:
             return g.max_opening
-        return min(g.max_opening, grasp.width + self.config.gripper_open_margin)
+        return min(g.max_opening, across + self.config.gripper_open_margin)
+
+    def _too_wide(self, cand: GraspCandidate) -> str | None:
+        """Why ``cand``'s fingers cannot close around the object (its extent along the closing
+        axis is more than the opening: a yaw offset on an elongated tuber), else None. The
+        collision model keeps the fingers fully open and lets them touch the object being
+        picked, so only this check stops them landing on top of it."""
+        g = self.robot.gripper
+        if cand.across is None or cand.across <= g.max_opening:
+            return None
+        return (f"the object is {cand.across * 1e3:.0f} mm across between the fingers at a "
+                f"{math.degrees(cand.yaw):+.0f}° yaw; the gripper opens {g.max_opening * 1e3:.0f} mm")
 
     def _grip_width(self, grasp: Grasp) -> float:
         """Commanded closed width (m): slightly under the object width (force-limited grasp)."""
@@ -549,6 +562,10 @@ class PickPlanner:
             ranked = []
             for k in (k for k in cands if k.tier == tier):
                 o = outcomes[id(k)]
+                wide = self._too_wide(k)
+                if wide is not None:
+                    o.status, o.reason = "failed", wide
+                    continue
                 hit = self._gripper_precheck(k)
                 if hit is not None:
                     o.status, o.reason = "failed", hit

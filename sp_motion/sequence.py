@@ -720,7 +720,7 @@ class SequencePlanner:
                 assert last_exc is not None
                 raise last_exc
             placed = k
-            open_w = self.picker._open_width(grasp)
+            open_w = self.picker._open_width(grasp, plan.candidate)
             release = hold(q_rel, max(0.1, self.robot.gripper.close_duration(open_w, 0.0)))
             # the tuber stays in the crate: an obstacle from now on (the gripper leaves it first)
             T_rel = self.robot.fk(q_rel)

@@ -105,7 +105,9 @@ class GraspCandidate:
     ``flip``: turned by π about the approach (axis symmetry). ``tilt`` / ``yaw``: offsets in rad
     about the object axis / the approach. ``slide``: how far (m, base frame) the grasp point was
     moved along the object axis. ``tier``: candidates of a lower tier are preferred; the planner
-    only evaluates a tier if every candidate of the tiers before it failed.
+    only evaluates a tier if every candidate of the tiers before it failed. ``across`` (m): how
+    wide the object is between the fingers, along this candidate's closing axis through the
+    grasp point (:func:`closing_extent`; None when the grasp's width is unknown).
     """
 
     name: str
@@ -115,6 +117,7 @@ class GraspCandidate:
     yaw: float = 0.0
     tier: int = 0
     slide: float = 0.0
+    across: float | None = None
 
     @property
     def approach(self) -> np.ndarray:
@@ -130,6 +133,28 @@ class GraspCandidate:
 #: A slid grasp point stays within this fraction of the tuber's length from its middle, so
 #: the fingers close on its body, not on a tapering tip.
 MAX_SLIDE_FRACTION = 0.3
+
+
+def closing_extent(width: float, length: float | None, yaw: float) -> float:
+    """How wide (m) an elongated object is between the fingers when they close through its
+    middle at ``yaw`` (rad) off the perpendicular to its axis.
+
+    The object's footprint is taken as the capsule of its ``length`` × ``width`` (the shape the
+    obstacles are fitted as): at yaw 0 the extent is the width; turned, the closing line crosses
+    the capsule diagonally, ``width / cos(yaw)`` while it leaves through the straight sides, less
+    where it leaves through a round end. Unknown length: a round object (the width). On the
+    trial seeds the fingers of a 50° yaw opened to the width + margin landed on top of 60-70 mm
+    tubers that are 90-100 mm across on that line, and the tuber slipped out (22 of 41 such picks).
+    """
+    r = 0.5 * float(width)
+    c, s = abs(math.cos(yaw)), abs(math.sin(yaw))
+    h = max(0.0, 0.5 * float(length) - r) if length else 0.0  # half the straight part
+    if c < 1e-9:
+        return 2.0 * (h + r)
+    if r / c * s <= h:  # leaves through the straight sides
+        return 2.0 * r / c
+    # through a round end: |t·(s, c) − (h, 0)| = r, the far root
+    return 2.0 * (h * s + math.sqrt(max(0.0, r * r - (h * c) ** 2)))
 
 
 def grasp_candidates(grasp: Grasp, *, approach_mode: ApproachMode = "top_down", approach_vector=None,
@@ -154,6 +179,8 @@ def grasp_candidates(grasp: Grasp, *, approach_mode: ApproachMode = "top_down", 
     dist = sorted({round(abs(s), 9) for s in slides})
     points = [(0.0, 0)] + [(s, 3 + dist.index(round(abs(s), 9))) for s in slides]
     out: list[GraspCandidate] = []
+    across = {y: (closing_extent(grasp.width, grasp.length, y) if grasp.width is not None else None)
+              for _, y, _ in offsets}
     for slide, slide_tier in points:
         pose0 = base if not slide else pin.SE3(base.rotation, grasp.point + slide * grasp.axis)
         for tilt, yaw, tier in offsets:
@@ -172,7 +199,7 @@ def grasp_candidates(grasp: Grasp, *, approach_mode: ApproachMode = "top_down", 
                 if slide:
                     name += f"_slide{slide * 1e3:+.0f}mm"
                 out.append(GraspCandidate(name, pin.SE3(R, pose0.translation.copy()), flip, tilt, yaw,
-                                          slide_tier or tier, slide))
+                                          slide_tier or tier, slide, across[yaw]))
     return out
 
 

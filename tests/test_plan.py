@@ -331,6 +331,32 @@ def test_offset_tier_used_only_when_tier_0_fails(tmp_path):
     assert all(c.status == "not evaluated" for c in easy.candidates if c.candidate.tier > 0)
 
 
+def test_a_yawed_grasp_opens_to_what_lies_between_the_fingers_or_is_refused(tmp_path):
+    """A yaw offset turns the closing line diagonally across an elongated tuber: the fingers
+    must open to that chord (checked here from the FK closing axis at the grasp, not from the
+    planner's own number), and a yaw whose chord is more than the opening is refused with its
+    reason instead of landing the fingers on top of the tuber (seen in the physics trials)."""
+    robot = _restricted_ur5(tmp_path)
+    th = math.radians(75.0)
+    axis = np.array([math.cos(th), math.sin(th), 0.0])
+    g = Grasp([0.5, 0.0, 0.03], axis, width=0.04, length=0.25)
+    plan = plan_pick(robot, g, config=PlanConfig(tilt_offsets_deg=[], yaw_offsets_deg=[30, -30]))
+    assert plan.candidate.tier == 2
+    q_g = plan.trajectory.sample(plan.segment("grasp").t_start)[0]
+    closing = robot.fk(q_g).rotation[:, 1]
+    yaw = math.asin(abs(closing @ axis))
+    chord = 0.04 / math.cos(yaw)  # the straight sides of a 0.25 m long, 0.04 m wide capsule
+    opened = next(e.width for e in plan.gripper if e.action == "open")
+    assert opened == pytest.approx(chord + plan.config.gripper_open_margin, abs=1e-3)
+    assert opened > 0.04 + plan.config.gripper_open_margin + 0.005  # more than the width alone
+
+    wide = Grasp([0.5, 0.0, 0.03], axis, width=0.065, length=0.25)  # 130 mm across at 60°
+    with pytest.raises(NoFeasibleCandidateError) as err:
+        plan_pick(robot, wide, config=PlanConfig(tilt_offsets_deg=[], yaw_offsets_deg=[60, -60]))
+    yawed = {k: v for k, v in err.value.reasons.items() if "yaw" in k}
+    assert len(yawed) == 4 and all("across between the fingers" in v for v in yawed.values())
+
+
 def test_pick_plan_is_built_by_keyword_only():
     import dataclasses
 

@@ -8,7 +8,14 @@ import pytest
 
 from sp_motion.errors import InputError
 from sp_motion.grasp import Grasp
-from sp_motion.targets import approach_direction, approach_distances, grasp_candidates, grasp_frame, pick_poses
+from sp_motion.targets import (
+    approach_direction,
+    approach_distances,
+    closing_extent,
+    grasp_candidates,
+    grasp_frame,
+    pick_poses,
+)
 
 
 def _random_grasps(n, seed=0):
@@ -86,6 +93,37 @@ def test_yaw_offsets_are_tier_2_and_rotate_about_approach():
     for c in yaw:
         assert math.degrees(math.asin(abs(c.closing @ g.axis))) == pytest.approx(10.0)
         np.testing.assert_allclose(c.approach, [0, 0, -1], atol=1e-12)
+
+
+def _chord_by_marching(width, length, yaw, step=1e-5):
+    """Independent re-check: walk out from the middle along the closing line until the point
+    leaves the capsule (distance to its axis segment > radius)."""
+    r, h = width / 2, max(0.0, length / 2 - width / 2)
+    d = np.array([math.sin(yaw), math.cos(yaw)])  # (along the axis, across it)
+    t = 0.0
+    while True:
+        p = (t + step) * d
+        if math.hypot(p[0] - np.clip(p[0], -h, h), p[1]) > r:
+            return 2 * t
+        t += step
+
+
+@pytest.mark.parametrize("width,length,yaw_deg", [(0.064, 0.233, 50), (0.064, 0.233, 25), (0.05, 0.07, 60),
+                                                  (0.06, 0.06, 40), (0.04, 0.30, 0), (0.05, 0.10, 89.9)])
+def test_closing_extent_is_the_capsule_chord_along_the_closing_line(width, length, yaw_deg):
+    got = closing_extent(width, length, math.radians(yaw_deg))
+    assert got == pytest.approx(_chord_by_marching(width, length, math.radians(yaw_deg)), abs=3e-5)
+    assert got >= width - 1e-12
+
+
+def test_candidates_carry_what_lies_between_the_fingers():
+    g = Grasp([0.5, 0.0, 0.03], [1, 0, 0], width=0.064, length=0.233)
+    cands = grasp_candidates(g, yaw_offsets=[math.radians(25), math.radians(50)])
+    across = {round(math.degrees(c.yaw)): c.across for c in cands}
+    assert across[0] == pytest.approx(0.064)
+    assert across[25] == pytest.approx(0.064 / math.cos(math.radians(25)))
+    assert across[50] > 0.08  # a 50° yaw would need more than a Franka hand opens
+    assert all(c.across is None for c in grasp_candidates(Grasp([0.5, 0.0, 0.03], [1, 0, 0])))
 
 
 def test_pick_poses():
