@@ -39,3 +39,4 @@ gripper:
   speed: 0.05          # m/s closing speed used to time the grasp (datasheet: up to 0.05 m/s per finger)
   finger_joints: [fr3_finger_joint1, fr3_finger_joint2]
   finger_links: [fr3_leftfinger, fr3_rightfinger]
+  pad_width: 0.017     # fingertip pad 17 mm wide (franky-sim's fr3.xml pad box, half-size 8.5 mm)

@@ -31,3 +31,4 @@ gripper:
   speed: 0.05
   finger_joints: [panda_finger_joint1, panda_finger_joint2]
   finger_links: [panda_leftfinger, panda_rightfinger]
+  pad_width: 0.017     # fingertip pad 17 mm wide (the same Franka Hand as the FR3)

@@ -37,3 +37,4 @@ gripper:
   speed: 0.15
   finger_joints: []
   finger_links: [tool0]
+  pad_width: 0.022     # assumed fingertip width (this cell models no particular gripper; about a Robotiq 2F-85 pad)

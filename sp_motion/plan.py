@@ -552,7 +552,8 @@ class PickPlanner:
             grasp, approach_mode=c.approach_mode, approach_vector=c.approach_vector,
             approach_tilt=math.radians(c.approach_tilt_deg), symmetric=c.symmetric,
             tilt_offsets=[math.radians(a) for a in c.tilt_offsets_deg],
-            yaw_offsets=[math.radians(a) for a in c.yaw_offsets_deg], slide_offsets=c.slide_offsets_m)
+            yaw_offsets=[math.radians(a) for a in c.yaw_offsets_deg], slide_offsets=c.slide_offsets_m,
+            pad_width=robot.gripper.pad_width)
         outcomes = {id(k): CandidateOutcome(k, "not evaluated", "an earlier tier succeeded") for k in cands}
         seeds = seeds_for(robot, q_start, n_random=c.ik_random_seeds, rng=0)
         clock.add("candidates", t)

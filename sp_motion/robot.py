@@ -30,7 +30,7 @@ import pinocchio as pin
 import yaml
 from pydantic import Field, model_validator
 
-from .config import ConfigModel, FieldError, Finite, Positive, Vec3
+from .config import ConfigModel, FieldError, Finite, NonNegative, Positive, Vec3
 from .errors import InputError, RobotModelError, SpMotionError, UnknownRobotError
 from .limits import JointLimits
 
@@ -130,7 +130,8 @@ def _floats(s: str | None, n: int, default: float = 0.0) -> np.ndarray:
 
 @dataclass(frozen=True)
 class GripperSpec:
-    """Parallel gripper: max opening (m, between fingertips), force (N), closing speed (m/s)."""
+    """Parallel gripper: max opening (m, between fingertips), force (N), closing speed (m/s),
+    ``pad_width`` (m: how wide a fingertip is across the closing direction, along tool x)."""
 
     max_opening: float
     force: float
@@ -138,6 +139,7 @@ class GripperSpec:
     speed: float
     finger_joints: tuple[str, ...] = ()
     finger_links: tuple[str, ...] = ()
+    pad_width: float = 0.0
 
     def close_duration(self, from_width: float, to_width: float = 0.0) -> float:
         """Seconds to close from ``from_width`` to ``to_width`` at the nominal speed."""
@@ -188,7 +190,7 @@ class Robot:
         g = f.gripper
         self.gripper = GripperSpec(max_opening=g.max_opening, force=g.force, max_force=g.max_force or g.force,
                                    speed=g.speed, finger_joints=tuple(g.finger_joints),
-                                   finger_links=tuple(g.finger_links))
+                                   finger_links=tuple(g.finger_links), pad_width=g.pad_width)
         self.tcp = TcpSpec(name=f.tcp.name, parent=f.tcp.parent,
                            placement=pin.SE3(_rpy_matrix(np.array(f.tcp.rpy)), np.array(f.tcp.xyz)))
         self.tcp_frame: str = self.tcp.name
@@ -423,6 +425,7 @@ class _Gripper(ConfigModel):
     speed: Positive = 0.05
     finger_joints: list[str] = Field(default_factory=list)
     finger_links: list[str] = Field(default_factory=list)
+    pad_width: NonNegative = 0.0
 
 
 class _Tcp(ConfigModel):

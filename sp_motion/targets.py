@@ -135,31 +135,37 @@ class GraspCandidate:
 MAX_SLIDE_FRACTION = 0.3
 
 
-def closing_extent(width: float, length: float | None, yaw: float) -> float:
-    """How wide (m) an elongated object is between the fingers when they close through its
-    middle at ``yaw`` (rad) off the perpendicular to its axis.
+def closing_extent(width: float, length: float | None, yaw: float, pad_width: float = 0.0) -> float:
+    """How wide (m) an elongated object is between flat fingertips ``pad_width`` wide (m, along
+    tool x) that close through its middle at ``yaw`` (rad) off the perpendicular to its axis.
 
     The object's footprint is taken as the capsule of its ``length`` × ``width`` (the shape the
-    obstacles are fitted as): at yaw 0 the extent is the width; turned, the closing line crosses
-    the capsule diagonally, ``width / cos(yaw)`` while it leaves through the straight sides, less
-    where it leaves through a round end. Unknown length: a round object (the width). On the
-    trial seeds the fingers of a 50° yaw opened to the width + margin landed on top of 60-70 mm
-    tubers that are 90-100 mm across on that line, and the tuber slipped out (22 of 41 such picks).
+    obstacles are fitted as; unknown length: a round object). At yaw 0 the extent is the width.
+    Turned, the closing line crosses the capsule diagonally, and a pad's far edge meets the
+    capsule further out still: the extent is twice the largest tool-y reached by the capsule
+    inside the band |tool x| ≤ ``pad_width`` / 2 — ``width / cos(yaw) + pad_width · tan(yaw)``
+    while that point lies on the straight sides, less where it lies on a round end. On the trial
+    seeds the fingers of 50° yaws, opened to the width + margin, landed on top of 60-70 mm
+    tubers (90-100 mm across on that line) and the tuber slipped out (22 of 41 such picks).
     """
     r = 0.5 * float(width)
     c, s = abs(math.cos(yaw)), abs(math.sin(yaw))
     h = max(0.0, 0.5 * float(length) - r) if length else 0.0  # half the straight part
-    if c < 1e-9:
+    b = 0.5 * float(pad_width)
+    if c < 1e-9:  # closing along the axis
         return 2.0 * (h + r)
-    if r / c * s <= h:  # leaves through the straight sides
-        return 2.0 * r / c
-    # through a round end: |t·(s, c) − (h, 0)| = r, the far root
-    return 2.0 * (h * s + math.sqrt(max(0.0, r * r - (h * c) ** 2)))
+    # Along the axis segment (s·cos, s·sin), the disc of radius r around each point reaches
+    # y = s·sin + r while the point lies in the band, and s·sin + sqrt(r² − (s·cos − b)²) beyond
+    # it: largest at s* = (b + r·sin)/cos (where the disc's tangent meets the band's edge).
+    s_best = min((b + r * s) / c, h)
+    over = s_best * c - b
+    reach = s_best * s + (r if over <= 0.0 else math.sqrt(max(0.0, r * r - over * over)))
+    return 2.0 * reach
 
 
 def grasp_candidates(grasp: Grasp, *, approach_mode: ApproachMode = "top_down", approach_vector=None,
                      approach_tilt: float = 0.0, tilt_offsets=(), yaw_offsets=(), slide_offsets=(),
-                     symmetric: bool = True) -> list[GraspCandidate]:
+                     symmetric: bool = True, pad_width: float = 0.0) -> list[GraspCandidate]:
     """Candidate grasp poses: {nominal, flipped} × offsets, tier 0 = no offset.
 
     Angles in rad. ``tilt_offsets`` / ``yaw_offsets`` are extra angles (non-zero ones form tier 1,
@@ -167,6 +173,7 @@ def grasp_candidates(grasp: Grasp, *, approach_mode: ApproachMode = "top_down", 
     object axis): each distance gives every candidate above again at the moved point, one tier
     per distance (nearest first, after tier 2); offsets beyond ``MAX_SLIDE_FRACTION`` of
     ``grasp.length`` from the middle, or any when the length is unknown, are left out.
+    ``pad_width`` (m): how wide the fingertips are, for each candidate's ``across``.
     """
     a0 = approach_direction(grasp, approach_mode, approach_vector, approach_tilt)
     base = grasp_frame(grasp.point, grasp.axis, a0)
@@ -179,7 +186,7 @@ def grasp_candidates(grasp: Grasp, *, approach_mode: ApproachMode = "top_down", 
     dist = sorted({round(abs(s), 9) for s in slides})
     points = [(0.0, 0)] + [(s, 3 + dist.index(round(abs(s), 9))) for s in slides]
     out: list[GraspCandidate] = []
-    across = {y: (closing_extent(grasp.width, grasp.length, y) if grasp.width is not None else None)
+    across = {y: (closing_extent(grasp.width, grasp.length, y, pad_width) if grasp.width is not None else None)
               for _, y, _ in offsets}
     for slide, slide_tier in points:
         pose0 = base if not slide else pin.SE3(base.rotation, grasp.point + slide * grasp.axis)

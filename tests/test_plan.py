@@ -333,7 +333,7 @@ def test_offset_tier_used_only_when_tier_0_fails(tmp_path):
 
 def test_a_yawed_grasp_opens_to_what_lies_between_the_fingers_or_is_refused(tmp_path):
     """A yaw offset turns the closing line diagonally across an elongated tuber: the fingers
-    must open to that chord (checked here from the FK closing axis at the grasp, not from the
+    must open to what then lies between the pads (checked here from the FK closing axis at the grasp, not from the
     planner's own number), and a yaw whose chord is more than the opening is refused with its
     reason instead of landing the fingers on top of the tuber (seen in the physics trials)."""
     robot = _restricted_ur5(tmp_path)
@@ -345,7 +345,8 @@ def test_a_yawed_grasp_opens_to_what_lies_between_the_fingers_or_is_refused(tmp_
     q_g = plan.trajectory.sample(plan.segment("grasp").t_start)[0]
     closing = robot.fk(q_g).rotation[:, 1]
     yaw = math.asin(abs(closing @ axis))
-    chord = 0.04 / math.cos(yaw)  # the straight sides of a 0.25 m long, 0.04 m wide capsule
+    # a pad's far edge on the straight side of a 0.25 m long, 0.04 m wide capsule
+    chord = 0.04 / math.cos(yaw) + robot.gripper.pad_width * math.tan(yaw)
     opened = next(e.width for e in plan.gripper if e.action == "open")
     assert opened == pytest.approx(chord + plan.config.gripper_open_margin, abs=1e-3)
     assert opened > 0.04 + plan.config.gripper_open_margin + 0.005  # more than the width alone

@@ -95,33 +95,36 @@ def test_yaw_offsets_are_tier_2_and_rotate_about_approach():
         np.testing.assert_allclose(c.approach, [0, 0, -1], atol=1e-12)
 
 
-def _chord_by_marching(width, length, yaw, step=1e-5):
-    """Independent re-check: walk out from the middle along the closing line until the point
-    leaves the capsule (distance to its axis segment > radius)."""
+def _extent_by_sampling(width, length, yaw, pad):
+    """Independent re-check: points on the capsule's outline (circles along its axis segment),
+    in tool coordinates (x along the pads, y closing); the extent between the pads is twice the
+    largest |y| among those within the pads' band |x| <= pad / 2."""
     r, h = width / 2, max(0.0, length / 2 - width / 2)
-    d = np.array([math.sin(yaw), math.cos(yaw)])  # (along the axis, across it)
-    t = 0.0
-    while True:
-        p = (t + step) * d
-        if math.hypot(p[0] - np.clip(p[0], -h, h), p[1]) > r:
-            return 2 * t
-        t += step
+    u = np.array([math.cos(yaw), math.sin(yaw)])  # the object axis, yaw off tool x
+    s = np.linspace(-h, h, 801)[:, None, None]
+    phi = np.linspace(0, 2 * np.pi, 20001)[None, :, None]
+    P = s * u + r * np.concatenate([np.cos(phi), np.sin(phi)], axis=2)
+    inside = np.abs(P[..., 0]) <= pad / 2 + 1e-12
+    return 2 * np.abs(P[..., 1][inside]).max()
 
 
-@pytest.mark.parametrize("width,length,yaw_deg", [(0.064, 0.233, 50), (0.064, 0.233, 25), (0.05, 0.07, 60),
-                                                  (0.06, 0.06, 40), (0.04, 0.30, 0), (0.05, 0.10, 89.9)])
-def test_closing_extent_is_the_capsule_chord_along_the_closing_line(width, length, yaw_deg):
-    got = closing_extent(width, length, math.radians(yaw_deg))
-    assert got == pytest.approx(_chord_by_marching(width, length, math.radians(yaw_deg)), abs=3e-5)
+@pytest.mark.parametrize("width,length,yaw_deg,pad", [(0.064, 0.233, 50, 0.002), (0.064, 0.233, 25, 0.017),
+                                                      (0.05, 0.07, 60, 0.017), (0.06, 0.06, 40, 0.022),
+                                                      (0.04, 0.30, 0, 0.017), (0.05, 0.10, 89.9, 0.017),
+                                                      (0.04, 0.09, 50, 0.03)])
+def test_closing_extent_is_what_lies_between_the_pads(width, length, yaw_deg, pad):
+    got = closing_extent(width, length, math.radians(yaw_deg), pad)
+    assert got == pytest.approx(_extent_by_sampling(width, length, math.radians(yaw_deg), pad), abs=1e-4)
     assert got >= width - 1e-12
 
 
 def test_candidates_carry_what_lies_between_the_fingers():
     g = Grasp([0.5, 0.0, 0.03], [1, 0, 0], width=0.064, length=0.233)
-    cands = grasp_candidates(g, yaw_offsets=[math.radians(25), math.radians(50)])
+    cands = grasp_candidates(g, yaw_offsets=[math.radians(25), math.radians(50)], pad_width=0.017)
     across = {round(math.degrees(c.yaw)): c.across for c in cands}
     assert across[0] == pytest.approx(0.064)
-    assert across[25] == pytest.approx(0.064 / math.cos(math.radians(25)))
+    yaw = math.radians(25)
+    assert across[25] == pytest.approx(0.064 / math.cos(yaw) + 0.017 * math.tan(yaw))
     assert across[50] > 0.08  # a 50° yaw would need more than a Franka hand opens
     assert all(c.across is None for c in grasp_candidates(Grasp([0.5, 0.0, 0.03], [1, 0, 0])))
 
