@@ -73,7 +73,10 @@ class PlanConfig(ConfigModel):
     ``approach_tilt_deg``; candidates: ``symmetric`` (try the 180° flip), ``tilt_offsets_deg``
     (about the object axis), ``yaw_offsets_deg`` (about the approach; relaxes closing ⟂ axis),
     ``slide_offsets_m`` (the grasp point moved along the object axis, m; each tried with every
-    orientation above, within 30 % of the tuber's length from its middle).
+    orientation above, within 30 % of the tuber's length from its middle), ``yawed_slide_max_m``
+    (m; None: no limit): a yawed candidate slides no farther than this. A yaw holds the tuber at
+    the pads' edges, and held that way 4 cm from its middle a long tuber pitched in the fingers
+    and swung into the crate (physics trials, seeds 0-39: 4 of 5 carried-tuber collisions).
     Speed: ``cartesian_speed`` (TCP cap on approach/lift/retreat, m/s), ``velocity_scaling`` /
     ``acceleration_scaling`` (fractions of the datasheet limits, (0, 1]).
     Collision: ``check_collisions``, ``collision_margin`` (m, robot vs ground/scene),
@@ -112,6 +115,7 @@ class PlanConfig(ConfigModel):
     tilt_offsets_deg: list[Finite] = Field(default_factory=lambda: [20.0, -20.0])
     yaw_offsets_deg: list[Finite] = Field(default_factory=list)
     slide_offsets_m: list[Finite] = Field(default_factory=list)
+    yawed_slide_max_m: NonNegative | None = None
     cartesian_speed: Positive = 0.25
     velocity_scaling: Fraction = 1.0
     acceleration_scaling: Fraction = 1.0
@@ -553,7 +557,7 @@ class PickPlanner:
             approach_tilt=math.radians(c.approach_tilt_deg), symmetric=c.symmetric,
             tilt_offsets=[math.radians(a) for a in c.tilt_offsets_deg],
             yaw_offsets=[math.radians(a) for a in c.yaw_offsets_deg], slide_offsets=c.slide_offsets_m,
-            pad_width=robot.gripper.pad_width)
+            yawed_slide_max=c.yawed_slide_max_m, pad_width=robot.gripper.pad_width)
         outcomes = {id(k): CandidateOutcome(k, "not evaluated", "an earlier tier succeeded") for k in cands}
         seeds = seeds_for(robot, q_start, n_random=c.ik_random_seeds, rng=0)
         clock.add("candidates", t)

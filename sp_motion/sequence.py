@@ -52,7 +52,8 @@ PickStatus = Literal["picked", "skipped"]
 ReleaseAboveWalls = Literal["partly_seen", "always", "never"]
 #: The single-pick parameters :class:`SequencePlanner` uses when it is given no PlanConfig.
 SEQUENCE_PLAN_DEFAULTS: dict[str, Any] = {"yaw_offsets_deg": [25.0, -25.0, 50.0, -50.0],
-                                         "slide_offsets_m": [0.02, -0.02, 0.04, -0.04]}
+                                         "slide_offsets_m": [0.02, -0.02, 0.04, -0.04],
+                                         "yawed_slide_max_m": 0.02}
 #: Pieces of one pick-and-place, in order.
 SEQUENCE_SEGMENTS = ("transfer", "approach", "grasp", "lift", "transfer_place", "place", "release",
                      "retreat")

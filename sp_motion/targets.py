@@ -165,7 +165,8 @@ def closing_extent(width: float, length: float | None, yaw: float, pad_width: fl
 
 def grasp_candidates(grasp: Grasp, *, approach_mode: ApproachMode = "top_down", approach_vector=None,
                      approach_tilt: float = 0.0, tilt_offsets=(), yaw_offsets=(), slide_offsets=(),
-                     symmetric: bool = True, pad_width: float = 0.0) -> list[GraspCandidate]:
+                     symmetric: bool = True, yawed_slide_max: float | None = None,
+                     pad_width: float = 0.0) -> list[GraspCandidate]:
     """Candidate grasp poses: {nominal, flipped} × offsets, tier 0 = no offset.
 
     Angles in rad. ``tilt_offsets`` / ``yaw_offsets`` are extra angles (non-zero ones form tier 1,
@@ -173,6 +174,7 @@ def grasp_candidates(grasp: Grasp, *, approach_mode: ApproachMode = "top_down", 
     object axis): each distance gives every candidate above again at the moved point, one tier
     per distance (nearest first, after tier 2); offsets beyond ``MAX_SLIDE_FRACTION`` of
     ``grasp.length`` from the middle, or any when the length is unknown, are left out.
+    ``yawed_slide_max`` (m; None: no limit): yawed candidates slid farther are left out.
     ``pad_width`` (m): how wide the fingertips are, for each candidate's ``across``.
     """
     a0 = approach_direction(grasp, approach_mode, approach_vector, approach_tilt)
@@ -191,6 +193,8 @@ def grasp_candidates(grasp: Grasp, *, approach_mode: ApproachMode = "top_down", 
     for slide, slide_tier in points:
         pose0 = base if not slide else pin.SE3(base.rotation, grasp.point + slide * grasp.axis)
         for tilt, yaw, tier in offsets:
+            if yaw and yawed_slide_max is not None and abs(slide) > yawed_slide_max + 1e-12:
+                continue
             for flip in ((False, True) if symmetric else (False,)):
                 R = pose0.rotation
                 if tilt:

@@ -196,3 +196,16 @@ def test_slide_offsets_move_the_point_along_the_axis_one_tier_per_distance():
             assert f"_slide{s * 1e3:+.0f}mm" in c.name
     # without a length nothing may slide (the point could leave the tuber)
     assert len(grasp_candidates(Grasp([0.5, 0.0, 0.03], axis), slide_offsets=[0.02])) == 2
+
+
+def test_yawed_candidates_slide_no_farther_than_the_limit():
+    g = Grasp([0.5, 0.0, 0.03], [1, 0, 0], width=0.05, length=0.25)
+    kw = dict(yaw_offsets=[math.radians(25)], slide_offsets=[0.02, -0.02, 0.04, -0.04])
+    every = grasp_candidates(g, **kw)
+    kept = grasp_candidates(g, yawed_slide_max=0.02, **kw)
+    def key(c):
+        return round(math.degrees(c.yaw)), round(c.slide, 3)
+
+    assert {key(c) for c in every} - {key(c) for c in kept} == {(25, 0.04), (25, -0.04)}
+    assert all(abs(c.slide) <= 0.02 + 1e-12 for c in kept if c.yaw)
+    assert any(abs(c.slide) == pytest.approx(0.04) for c in kept if not c.yaw)
