@@ -222,7 +222,7 @@ def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None,
     camera = Camera.from_dict(scene.camera)
     result = perceive(scene.rgb, scene.depth_m, camera, config=cfg.detect, method=cfg.detect_method)
     det_to_gt = match_detections(result, scene.instance)
-    cfg.policy.apply_to(result, float(cell.ground_z))
+    cfg.policy.apply_to(result, float(cell.ground_z), scene.depth_m)
     timing["perception_s"] = time.perf_counter() - t1
     t2 = time.perf_counter()
     try:
@@ -293,7 +293,7 @@ def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None,
                 keep.append(d)
             res_k.detections = keep
             map_k = match_detections(res_k, scene_k.instance)
-            cfg.policy.apply_to(res_k, float(cell.ground_z))
+            cfg.policy.apply_to(res_k, float(cell.ground_z), scene_k.depth_m)
             tq = time.perf_counter()
             try:
                 seq_k = plan_sequence(robot, res_k, cell, q_start=q_cur, config=cfg.sequence,
