@@ -52,7 +52,7 @@ PickStatus = Literal["picked", "skipped"]
 ReleaseAboveWalls = Literal["partly_seen", "always", "never"]
 #: The single-pick parameters :class:`SequencePlanner` uses when it is given no PlanConfig.
 SEQUENCE_PLAN_DEFAULTS: dict[str, Any] = {"yaw_offsets_deg": [25.0, -25.0, 50.0, -50.0],
-                                         "slide_offsets_m": [0.02, -0.02, 0.04, -0.04],
+                                         "slide_offsets_m": [0.02, -0.02, 0.04, -0.04, 0.06, -0.06],
                                          "yawed_slide_max_m": 0.02}
 #: Pieces of one pick-and-place, in order.
 SEQUENCE_SEGMENTS = ("transfer", "approach", "grasp", "lift", "transfer_place", "place", "release",
@@ -85,6 +85,10 @@ class SequenceConfig(ConfigModel):
     ground-truth mesh more than 9 mm outside the carried body (up to 22 cm; 11 unclassified),
     and three of them met a crate wall on the place line; what was outside never lay lower than
     the body's bottom (the hidden part of a tuber lying on the soil lies on it too).
+    ``release_above_walls_slide`` (m; None: never): a tuber grasped farther than this from the
+    middle seen (the chosen candidate's slide) is released above the walls too: held 6 cm off
+    its middle a long tuber pitched 15-20° in the fingers in the physics trials and its low end
+    met the crate floor on the place line.
     ``return_home``: end at the cell's home posture. ``transfer``: the
     transfer planner's parameters.
     """
@@ -100,6 +104,7 @@ class SequenceConfig(ConfigModel):
     min_whole_width: NonNegative = 0.03
     release_clearance: NonNegative = 0.01
     release_above_walls: ReleaseAboveWalls = "partly_seen"
+    release_above_walls_slide: NonNegative | None = 0.05
     return_home: bool = True
     transfer: TransferConfig = Field(default_factory=TransferConfig)
 
@@ -708,7 +713,8 @@ class SequencePlanner:
                 return round(self._stack_top(body, R0, xy), 3)
 
             points = sorted((k % n for k in range(placed, placed + n)), key=height)
-            above_walls = self._may_be_longer(det)
+            far = self.config.release_above_walls_slide
+            above_walls = self._may_be_longer(det) or (far is not None and abs(plan.candidate.slide) > far + 1e-9)
             last_exc: SpMotionError | None = None
             for k in points:
                 try:

@@ -251,3 +251,38 @@ def test_a_neighbour_lies_on_the_tuber_only_where_it_meets_what_was_seen_of_it(d
     for nb, with_depth in ((on_fat, False), (on_seen, True), (on_seen, False)):
         st, why = status(nb, with_depth)
         assert st == "skipped" and "tuber:1 lies on it" in why, (with_depth, why)
+
+
+def _posts_beside_the_middle(ob: Obstacle, half_span: float = 0.045) -> list[Obstacle]:
+    """Two stone blocks (4 cm tall) against both sides of ``ob``'s middle, ``half_span`` along its
+    axis each way: no finger fits there, nor 2 or 4 cm along; 6 cm along it does."""
+    a = np.array([ob.axis[0], ob.axis[1], 0.0]) / np.linalg.norm(ob.axis[:2])
+    n = np.array([-a[1], a[0], 0.0])
+    out = []
+    for k, side in enumerate((1.0, -1.0)):
+        near = ob.centre + side * n * (ob.radius + 0.002)
+        corners = [near + s * a * half_span + side * n * w + np.array([0.0, 0.0, z - near[2]])
+                   for s in (-1, 1) for w in (0.0, 0.02) for z in (0.0, 0.04)]
+        out.append(Obstacle(f"stone_{k}", "stone", "hull", points=np.array(corners)))
+    return out
+
+
+@pytest.mark.parametrize("far, above", [(0.05, True), (None, False)])
+def test_a_tuber_held_far_off_its_middle_is_released_above_the_walls(alone, far, above):
+    """Stones against the middle of the tuber leave the fingers room only 6 cm along it; held
+    that far off-centre a tuber may pitch in the fingers, so it is released with its body above
+    the walls (``release_above_walls_slide``) — checked by forward kinematics of the plan."""
+    det, ob = alone
+    cfg = SequenceConfig(retry_skipped=False, release_above_walls_slide=far, release_above_walls="never")
+    planner = SequencePlanner("fr3", "fr3_bed", cfg)
+    sp = planner.plan([det], obstacles=[ob, *_posts_beside_the_middle(ob)])
+    rec = sp.picks[0]
+    assert rec.status == "picked", rec.reason
+    assert abs(rec.plan.candidate.slide) == pytest.approx(0.06)
+    cell = planner.cell
+    wall_top = float(cell.crate_pose().translation[2] + cell.crate.inner_size[2])
+    bottom = _body_bottom_at_release(sp, ob)
+    if above:
+        assert bottom >= wall_top + cfg.release_clearance - 2e-3, (bottom, wall_top)
+    else:
+        assert bottom < wall_top - 0.02, (bottom, wall_top)
