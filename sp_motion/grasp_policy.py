@@ -9,9 +9,10 @@ middle of a tuber lying on the soil), never so far that the fingertips come clos
 the Franka hand), nor so far that the palm (``palm_above_tcp`` above the tool centre point)
 comes within ``palm_clearance`` of the seen top — the highest seen top within ``palm_reach``
 along the tuber's axis when the depth image is given, as the palm spans ±3.2 cm along it and
-the planner may slide the grasp point by up to 4 cm: a tuber lying on another rises towards one
-end, and on trial seed 35 the palm came down on such a rise 7 mm above the top at the grasp
-point —; it may also set the gripper force per class.
+the sequence planner may slide the grasp point by up to 6 cm: a tuber lying on another rises
+towards one end, and on trial seed 35 the palm came down on such a rise 7 mm above the top at
+the grasp point —; it may also set the gripper force per class. Where even a grasp at the
+seen top leaves the palm too close, ``meta["palm_clear"]`` is False.
 Lowering by a fraction of the measured width was tried first: a tuber resting on its bent back
 is taller than it is wide. Values are data (YAML, ``GraspPolicy.from_yaml``) so trials and
 sweeps can tune them.
@@ -26,8 +27,11 @@ import numpy as np
 from pydantic import Field
 
 from .config import ConfigModel, Fraction, NonNegative
+from .errors import InputError
 
 SHAPE_CLASSES = ("A", "B", "C", "unclassified")
+#: :meth:`GraspPolicy.top_near` needs at least this many seen points under the palm's reach.
+MIN_TOP_POINTS = 30
 
 
 class ClassGrasp(ConfigModel):
@@ -54,7 +58,7 @@ class GraspPolicy(ConfigModel):
     finger_below_tcp: NonNegative = 0.009
     palm_above_tcp: NonNegative = 0.045
     palm_clearance: NonNegative = 0.015
-    palm_reach: NonNegative = 0.08
+    palm_reach: NonNegative = 0.10  # ±3.2 cm of palm + a 6 cm slide
 
     def for_class(self, shape_class: str | None) -> ClassGrasp:
         return self.classes.get(shape_class or "unclassified") or self.classes.get("unclassified") or ClassGrasp()
@@ -71,13 +75,15 @@ class GraspPolicy(ConfigModel):
 
     def top_near(self, grasp, points: np.ndarray) -> float | None:
         """The highest (97th percentile: the depth noise) of the seen ``points`` (N, 3 base
-        frame, m) within ``palm_reach`` of ``grasp.point`` along its axis; None without any."""
-        P = np.asarray(points, dtype=float).reshape(-1, 3)
-        if not len(P):
-            return None
+        frame, m) within ``palm_reach`` of ``grasp.point`` along its axis; None with fewer than
+        ``MIN_TOP_POINTS`` there."""
+        P = np.asarray(points, dtype=float)
+        if P.ndim != 2 or P.shape[1] != 3:
+            raise InputError(f"grasp policy: points must be (N, 3), got shape {P.shape}")
         s = (P - grasp.point) @ grasp.axis
         near = P[np.abs(s) <= self.palm_reach, 2]
-        return float(np.percentile(near, 97)) if len(near) else None
+        # fewer points than this and the 97th percentile is one flying pixel
+        return float(np.percentile(near, 97)) if len(near) >= MIN_TOP_POINTS else None
 
     def apply(self, grasp, ground_z: float = 0.0, points: np.ndarray | None = None):
         """A copy of ``grasp`` (a base-frame :class:`sp_motion.grasp.Grasp`) with its point
@@ -94,6 +100,7 @@ class GraspPolicy(ConfigModel):
         g.meta["grasp_depth"] = dz
         if top_near is not None:
             g.meta["top_near_m"] = top_near
+            g.meta["palm_clear"] = bool(g.point[2] + self.palm_above_tcp - top_near >= self.palm_clearance - 1e-9)
         force = self.for_class(grasp.shape_class).force
         if force is not None:
             g.meta["grasp_force"] = float(force)
@@ -109,6 +116,6 @@ class GraspPolicy(ConfigModel):
         use_depth = depth is not None and getattr(result.camera, "has_extrinsics", False)
         for det in result.detections:
             if det.grasp is not None:
-                pts = tuber_points(det, result.camera, depth) if use_depth else None
+                pts = tuber_points(det, result.camera, depth) if use_depth and det.grasp.frame == "base" else None
                 det.grasp = self.apply(det.grasp, ground_z, pts)
         return result

@@ -444,7 +444,8 @@ class PickPlanner:
         """Why ``cand``'s fingers cannot close around the object (its extent along the closing
         axis is more than the opening: a yaw offset on an elongated tuber), else None. The
         collision model keeps the fingers fully open and lets them touch the object being
-        picked, so only this check stops them landing on top of it."""
+        picked, so only this check stops them landing on top of it. Like an unturned grasp of a
+        tuber as wide as the opening, one that fits only just opens fully, using up the margin."""
         g = self.robot.gripper
         if cand.across is None or cand.across <= g.max_opening:
             return None

@@ -106,8 +106,8 @@ class GraspCandidate:
     about the object axis / the approach. ``slide``: how far (m, base frame) the grasp point was
     moved along the object axis. ``tier``: candidates of a lower tier are preferred; the planner
     only evaluates a tier if every candidate of the tiers before it failed. ``across`` (m): how
-    wide the object is between the fingers, along this candidate's closing axis through the
-    grasp point (:func:`closing_extent`; None when the grasp's width is unknown).
+    wide the fingers must open around the object at this candidate (:func:`closing_extent` of
+    its yaw and slide; None when the grasp's width is unknown).
     """
 
     name: str
@@ -135,31 +135,39 @@ class GraspCandidate:
 MAX_SLIDE_FRACTION = 0.3
 
 
-def closing_extent(width: float, length: float | None, yaw: float, pad_width: float = 0.0) -> float:
-    """How wide (m) an elongated object is between flat fingertips ``pad_width`` wide (m, along
-    tool x) that close through its middle at ``yaw`` (rad) off the perpendicular to its axis.
+def closing_extent(width: float, length: float | None, yaw: float, pad_width: float = 0.0,
+                   offset: float = 0.0) -> float:
+    """How wide (m) the fingers must open around an elongated object: flat fingertips
+    ``pad_width`` wide (m, along tool x) close symmetrically about the tool centre point, on a
+    line at ``yaw`` (rad) off the perpendicular to the object's axis, ``offset`` (m) along that
+    axis from the object's middle (a slid grasp point).
 
     The object's footprint is taken as the capsule of its ``length`` × ``width`` (the shape the
     obstacles are fitted as; unknown length: a round object). At yaw 0 the extent is the width.
     Turned, the closing line crosses the capsule diagonally, and a pad's far edge meets the
-    capsule further out still: the extent is twice the largest tool-y reached by the capsule
+    capsule further out still: the opening is twice the largest |tool y| the capsule reaches
     inside the band |tool x| ≤ ``pad_width`` / 2 — ``width / cos(yaw) + pad_width · tan(yaw)``
-    while that point lies on the straight sides, less where it lies on a round end. On the trial
-    seeds the fingers of 50° yaws, opened to the width + margin, landed on top of 60-70 mm
-    tubers (90-100 mm across on that line) and the tuber slipped out (22 of 41 such picks).
+    while that point lies on the straight sides, less where it lies on a round end, more off the
+    middle. On the trial seeds the fingers of 50° yaws, opened to the width + margin, landed on
+    top of 60-70 mm tubers (90-100 mm across on that line) and the tuber slipped out (22 of 41
+    such picks).
     """
     r = 0.5 * float(width)
     c, s = abs(math.cos(yaw)), abs(math.sin(yaw))
     h = max(0.0, 0.5 * float(length) - r) if length else 0.0  # half the straight part
     b = 0.5 * float(pad_width)
+    o = abs(float(offset))
     if c < 1e-9:  # closing along the axis
-        return 2.0 * (h + r)
-    # Along the axis segment (s·cos, s·sin), the disc of radius r around each point reaches
-    # y = s·sin + r while the point lies in the band, and s·sin + sqrt(r² − (s·cos − b)²) beyond
-    # it: largest at s* = (b + r·sin)/cos (where the disc's tangent meets the band's edge).
-    s_best = min((b + r * s) / c, h)
+        return 2.0 * (h + o + r)
+    # A point at s along the axis (from the tool centre point; the segment spans o ± h) carries a
+    # disc of radius r; inside the band it reaches y = s·sin + r while |s·cos| ≤ b, and
+    # s·sin + sqrt(r² − (s·cos − b)²) beyond: rising up to s* = (b + r·sin)/cos (where the disc's
+    # tangent meets the band's edge), falling after. The far side of the offset segment wins.
+    s_best = min(max((b + r * s) / c, o - h), o + h)
     over = s_best * c - b
-    reach = s_best * s + (r if over <= 0.0 else math.sqrt(max(0.0, r * r - over * over)))
+    if over >= r:  # the capsule does not reach the pads' band at all
+        return 0.0
+    reach = s_best * s + (r if over <= 0.0 else math.sqrt(r * r - over * over))
     return 2.0 * reach
 
 
@@ -188,8 +196,8 @@ def grasp_candidates(grasp: Grasp, *, approach_mode: ApproachMode = "top_down", 
     dist = sorted({round(abs(s), 9) for s in slides})
     points = [(0.0, 0)] + [(s, 3 + dist.index(round(abs(s), 9))) for s in slides]
     out: list[GraspCandidate] = []
-    across = {y: (closing_extent(grasp.width, grasp.length, y, pad_width) if grasp.width is not None else None)
-              for _, y, _ in offsets}
+    if not (np.isfinite(pad_width) and pad_width >= 0):
+        raise InputError(f"pad_width must be >= 0 m, got {pad_width}")
     for slide, slide_tier in points:
         pose0 = base if not slide else pin.SE3(base.rotation, grasp.point + slide * grasp.axis)
         for tilt, yaw, tier in offsets:
@@ -209,8 +217,10 @@ def grasp_candidates(grasp: Grasp, *, approach_mode: ApproachMode = "top_down", 
                     name += f"_yaw{math.degrees(yaw):+.0f}"
                 if slide:
                     name += f"_slide{slide * 1e3:+.0f}mm"
+                across = (closing_extent(grasp.width, grasp.length, yaw, pad_width, slide)
+                          if grasp.width is not None else None)
                 out.append(GraspCandidate(name, pin.SE3(R, pose0.translation.copy()), flip, tilt, yaw,
-                                          slide_tier or tier, slide, across[yaw]))
+                                          slide_tier or tier, slide, across))
     return out
 
 

@@ -64,3 +64,14 @@ def test_apply_to_a_perceived_bed_with_its_depth():
         assert d.grasp.point[2] <= p0[2]
         room = d.grasp.point[2] + pol.palm_above_tcp - d.grasp.meta["top_near_m"]
         assert room >= pol.palm_clearance - 1e-9 or d.grasp.meta["grasp_depth"] == 0.0
+        assert d.grasp.meta["palm_clear"] == (room >= pol.palm_clearance - 1e-9)
+    # the bed's tubers lie on the soil: every one is grasped below its top, the palm clear
+    assert all(d.grasp.meta["grasp_depth"] > 0.01 and d.grasp.meta["palm_clear"] for d in res.detections)
+
+
+def test_bad_points_are_one_clear_error():
+    from sp_motion.errors import InputError
+
+    with pytest.raises(InputError, match=r"points must be \(N, 3\)"):
+        GraspPolicy().apply(_grasp(0.06), points=np.zeros((5, 2)))
+    assert GraspPolicy().top_near(_grasp(0.06), np.zeros((5, 3))) is None  # too few to trust

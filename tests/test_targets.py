@@ -95,27 +95,31 @@ def test_yaw_offsets_are_tier_2_and_rotate_about_approach():
         np.testing.assert_allclose(c.approach, [0, 0, -1], atol=1e-12)
 
 
-def _extent_by_sampling(width, length, yaw, pad):
-    """Independent re-check: points on the capsule's outline (circles along its axis segment),
-    in tool coordinates (x along the pads, y closing); the extent between the pads is twice the
-    largest |y| among those within the pads' band |x| <= pad / 2."""
-    r, h = width / 2, max(0.0, length / 2 - width / 2)
+def _extent_by_sampling(width, length, yaw, pad, offset=0.0):
+    """Independent re-check: points on the capsule's outline (circles along its axis segment,
+    its middle ``offset`` along the axis from the tool centre point), in tool coordinates (x
+    along the pads, y closing); the fingers close symmetrically about the tool centre point, so
+    they open to twice the largest |y| among the points within the pads' band |x| <= pad / 2."""
+    r, h = width / 2, max(0.0, (length or 0.0) / 2 - width / 2)
     u = np.array([math.cos(yaw), math.sin(yaw)])  # the object axis, yaw off tool x
-    s = np.linspace(-h, h, 801)[:, None, None]
+    s = offset + np.linspace(-h, h, 801)[:, None, None]
     phi = np.linspace(0, 2 * np.pi, 20001)[None, :, None]
     P = s * u + r * np.concatenate([np.cos(phi), np.sin(phi)], axis=2)
     inside = np.abs(P[..., 0]) <= pad / 2 + 1e-12
     return 2 * np.abs(P[..., 1][inside]).max()
 
 
-@pytest.mark.parametrize("width,length,yaw_deg,pad", [(0.064, 0.233, 50, 0.002), (0.064, 0.233, 25, 0.017),
-                                                      (0.05, 0.07, 60, 0.017), (0.06, 0.06, 40, 0.022),
-                                                      (0.04, 0.30, 0, 0.017), (0.05, 0.10, 89.9, 0.017),
-                                                      (0.04, 0.09, 50, 0.03)])
-def test_closing_extent_is_what_lies_between_the_pads(width, length, yaw_deg, pad):
-    got = closing_extent(width, length, math.radians(yaw_deg), pad)
-    assert got == pytest.approx(_extent_by_sampling(width, length, math.radians(yaw_deg), pad), abs=1e-4)
-    assert got >= width - 1e-12
+@pytest.mark.parametrize("width,length,yaw_deg,pad,offset", [
+    (0.064, 0.233, 50, 0.002, 0.0), (0.064, 0.233, 25, 0.017, 0.0), (0.05, 0.07, 60, 0.017, 0.0),
+    (0.06, 0.06, 40, 0.022, 0.0), (0.04, 0.30, 0, 0.017, 0.0), (0.05, 0.10, 89.9, 0.017, 0.0),
+    (0.04, 0.09, 50, 0.03, 0.0), (0.05, 0.08, -50, 0.017, 0.02), (0.05, 0.10, 50, 0.017, -0.02),
+    (0.06, 0.25, 25, 0.017, 0.06), (0.05, None, 30, 0.017, 0.0), (0.05, 0.04, 45, 0.2, 0.0),
+    (0.05, 0.25, 0, 0.017, 0.06)])
+def test_closing_extent_is_what_lies_between_the_pads(width, length, yaw_deg, pad, offset):
+    got = closing_extent(width, length, math.radians(yaw_deg), pad, offset)
+    assert got == pytest.approx(_extent_by_sampling(width, length, math.radians(yaw_deg), pad, offset), abs=1e-4)
+    if not offset:
+        assert got >= width - 1e-12
 
 
 def test_candidates_carry_what_lies_between_the_fingers():
@@ -127,6 +131,14 @@ def test_candidates_carry_what_lies_between_the_fingers():
     assert across[25] == pytest.approx(0.064 / math.cos(yaw) + 0.017 * math.tan(yaw))
     assert across[50] > 0.08  # a 50° yaw would need more than a Franka hand opens
     assert all(c.across is None for c in grasp_candidates(Grasp([0.5, 0.0, 0.03], [1, 0, 0])))
+    # slid off the middle of a short tuber, a turned grasp must open wider than at its middle
+    short = Grasp([0.5, 0.0, 0.03], [1, 0, 0], width=0.05, length=0.08)
+    slid = grasp_candidates(short, yaw_offsets=[math.radians(50)], slide_offsets=[0.02], pad_width=0.017)
+    at = {(round(math.degrees(c.yaw)), round(c.slide, 3)): c.across for c in slid}
+    assert at[(50, 0.02)] == pytest.approx(_extent_by_sampling(0.05, 0.08, math.radians(50), 0.017, 0.02), abs=1e-4)
+    assert at[(50, 0.02)] > at[(50, 0.0)] + 0.01 and at[(50, 0.02)] > 0.08
+    with pytest.raises(InputError, match="pad_width"):
+        grasp_candidates(short, pad_width=-0.01)
 
 
 def test_pick_poses():
