@@ -9,9 +9,9 @@ middle of a tuber lying on the soil), never so far that the fingertips come clos
 the Franka hand), nor so far that the palm (``palm_above_tcp`` above the tool centre point)
 comes within ``palm_clearance`` of the seen top — the highest seen top within ``palm_reach``
 along the tuber's axis when the depth image is given, as the palm spans ±3.2 cm along it and
-the sequence planner may slide the grasp point by up to 6 cm: a tuber lying on another rises
-towards one end, and on trial seed 35 the palm came down on such a rise 7 mm above the top at
-the grasp point —; it may also set the gripper force per class. Where even a grasp at the
+the sequence planner slides the grasp point by 2-6 cm (the reach covers a 4 cm slide): a tuber
+lying on another rises towards one end, and on trial seed 35 the palm came down on such a rise
+7 mm above the top at the grasp point —; it may also set the gripper force per class. Where even a grasp at the
 seen top leaves the palm too close, ``meta["palm_clear"]`` is False.
 Lowering by a fraction of the measured width was tried first: a tuber resting on its bent back
 is taller than it is wide. Values are data (YAML, ``GraspPolicy.from_yaml``) so trials and
@@ -58,7 +58,9 @@ class GraspPolicy(ConfigModel):
     finger_below_tcp: NonNegative = 0.009
     palm_above_tcp: NonNegative = 0.045
     palm_clearance: NonNegative = 0.015
-    palm_reach: NonNegative = 0.10  # ±3.2 cm of palm + a 6 cm slide
+    # ±3.2 cm of palm + a 4 cm slide. 10 cm (a 6 cm slide) was measured too: on trial seeds 0-39
+    # 72.8 % against 73.8 %, collisions 3 -> 5 (shallower grasps where a tuber rises further off).
+    palm_reach: NonNegative = 0.08
 
     def for_class(self, shape_class: str | None) -> ClassGrasp:
         return self.classes.get(shape_class or "unclassified") or self.classes.get("unclassified") or ClassGrasp()
