@@ -203,6 +203,8 @@ def grasp_candidates(grasp: Grasp, *, approach_mode: ApproachMode = "top_down", 
         for tilt, yaw, tier in offsets:
             if yaw and yawed_slide_max is not None and abs(slide) > yawed_slide_max + 1e-12:
                 continue
+            across = (closing_extent(grasp.width, grasp.length, yaw, pad_width, slide)
+                      if grasp.width is not None else None)  # the same for both flips and any tilt
             for flip in ((False, True) if symmetric else (False,)):
                 R = pose0.rotation
                 if tilt:
@@ -217,8 +219,6 @@ def grasp_candidates(grasp: Grasp, *, approach_mode: ApproachMode = "top_down", 
                     name += f"_yaw{math.degrees(yaw):+.0f}"
                 if slide:
                     name += f"_slide{slide * 1e3:+.0f}mm"
-                across = (closing_extent(grasp.width, grasp.length, yaw, pad_width, slide)
-                          if grasp.width is not None else None)
                 out.append(GraspCandidate(name, pin.SE3(R, pose0.translation.copy()), flip, tilt, yaw,
                                           slide_tier or tier, slide, across))
     return out

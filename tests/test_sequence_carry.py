@@ -192,6 +192,18 @@ def _body_bottom_at_release(sp, ob: Obstacle) -> float:
     return float(np.min(ends[:, 2]) - ob.radius)
 
 
+def _assert_released_above_walls(sp, planner, ob: Obstacle, above: bool) -> None:
+    """The carried body's bottom at the release (FK, :func:`_body_bottom_at_release`) is
+    ``release_clearance`` above the crate walls when ``above``, well inside the crate otherwise."""
+    cell = planner.cell
+    wall_top = float(cell.crate_pose().translation[2] + cell.crate.inner_size[2])
+    bottom = _body_bottom_at_release(sp, ob)
+    if above:
+        assert bottom >= wall_top + planner.config.release_clearance - 2e-3, (bottom, wall_top)
+    else:
+        assert bottom < wall_top - 0.02, (bottom, wall_top)
+
+
 @pytest.mark.parametrize("mode, shape_class, open_end, above",
                          [("never", "unclassified", True, False), ("always", "A", False, True),
                           ("partly_seen", "A", False, False), ("partly_seen", "unclassified", False, True),
@@ -208,13 +220,7 @@ def test_a_tuber_that_may_be_longer_than_seen_is_released_above_the_walls(alone,
     planner._open_ends = lambda d: ([object()] if open_end else [])  # only whether there is one matters here
     sp = planner.plan([det], obstacles=[ob])
     assert sp.picks[0].status == "picked", sp.picks[0].reason
-    cell = planner.cell
-    wall_top = float(cell.crate_pose().translation[2] + cell.crate.inner_size[2])
-    bottom = _body_bottom_at_release(sp, ob)
-    if above:
-        assert bottom >= wall_top + cfg.release_clearance - 2e-3, (bottom, wall_top)
-    else:
-        assert bottom < wall_top - 0.02, (bottom, wall_top)
+    _assert_released_above_walls(sp, planner, ob, above)
 
 
 def test_a_neighbour_lies_on_the_tuber_only_where_it_meets_what_was_seen_of_it(demo, alone):
@@ -279,10 +285,4 @@ def test_a_tuber_held_far_off_its_middle_is_released_above_the_walls(alone, far,
     rec = sp.picks[0]
     assert rec.status == "picked", rec.reason
     assert abs(rec.plan.candidate.slide) == pytest.approx(0.06)
-    cell = planner.cell
-    wall_top = float(cell.crate_pose().translation[2] + cell.crate.inner_size[2])
-    bottom = _body_bottom_at_release(sp, ob)
-    if above:
-        assert bottom >= wall_top + cfg.release_clearance - 2e-3, (bottom, wall_top)
-    else:
-        assert bottom < wall_top - 0.02, (bottom, wall_top)
+    _assert_released_above_walls(sp, planner, ob, above)
