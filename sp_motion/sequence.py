@@ -40,6 +40,7 @@ from .errors import InputError, PlanningError, SpMotionError
 from .grasp import Grasp
 from .ik import validate_start
 from .plan import VALIDATION_DT, PickPlan, PickPlanner, PlanConfig, time_polyline
+from .push import PUSH_SEGMENTS, PushConfig, PushPlan, axis_point, body_distance, push_direction, push_rotation
 from .robot import Robot, load_robot
 from .trajectory import GripperEvent, Segment, TimedPath, Trajectory, hold
 from .transfer import TransferConfig, plan_transfer
@@ -56,7 +57,7 @@ SEQUENCE_PLAN_DEFAULTS: dict[str, Any] = {"yaw_offsets_deg": [25.0, -25.0, 50.0,
                                          "yawed_slide_max_m": 0.02}
 #: Pieces of one pick-and-place, in order.
 SEQUENCE_SEGMENTS = ("transfer", "approach", "grasp", "lift", "transfer_place", "place", "release",
-                     "retreat")
+                     "retreat", *PUSH_SEGMENTS)
 
 
 class SequenceConfig(ConfigModel):
@@ -89,6 +90,10 @@ class SequenceConfig(ConfigModel):
     middle seen (the chosen candidate's slide) is released above the walls too: held 6 cm off
     its middle a long tuber pitched 15-20° in the fingers in the physics trials and its low end
     met the crate floor on the place line.
+    ``push`` (None: off): after the picks, push the first skipped tuber that lies against
+    another away from it (:mod:`sp_motion.push`), to be picked once the camera has looked again;
+    off by default because a plan from one image cannot use what the push freed — the
+    closed-loop physics trials turn it on.
     ``return_home``: end at the cell's home posture. ``transfer``: the
     transfer planner's parameters.
     """
@@ -105,6 +110,7 @@ class SequenceConfig(ConfigModel):
     release_clearance: NonNegative = 0.01
     release_above_walls: ReleaseAboveWalls = "partly_seen"
     release_above_walls_slide: NonNegative | None = 0.05
+    push: PushConfig | None = None
     return_home: bool = True
     transfer: TransferConfig = Field(default_factory=TransferConfig)
 
@@ -131,6 +137,7 @@ class PickRecord:
     timing_ms: dict[str, float] = field(default_factory=dict)
     retry: bool = True  # whether a later try could succeed (not for a tuber wider than the gripper)
     crate_body: Any = None  # CrateBody: where the planner expects it in the crate (picked ones)
+    push: PushPlan | None = None  # a skipped tuber pushed away from its neighbour (SequenceConfig.push)
 
     @property
     def planning_ms(self) -> float:
@@ -492,6 +499,8 @@ class SequencePlanner:
                 rec.t_end = _duration(pieces)
                 events += [GripperEvent(e.t + t0, e.action, e.width) for e in new_events]
                 q_now = q_end
+        if cfg.push is not None:
+            q_now = self._push_one(records, dets, tubers, q_now, pieces, owners, events)
         if cfg.return_home and np.max(np.abs(q_now - self.q_home)) > 1e-9:
             for p in self._timed_transfer(q_now, self.q_home, "home"):
                 pieces.append(("home", p))
@@ -501,6 +510,10 @@ class SequencePlanner:
             owners = [-1]
         traj = Trajectory.from_pieces(pieces)
         self._segment_times(records, traj, owners)
+        for rec in records:
+            if rec.push is not None:
+                rec.push.segments = [sg for sg in rec.segments if sg.name in PUSH_SEGMENTS]
+                rec.push.t_start, rec.push.t_end = rec.segments[0].t_start, rec.segments[-1].t_end
         from .validate import validate_trajectory
 
         t_val = time.perf_counter()
@@ -772,6 +785,141 @@ class SequencePlanner:
         rec.transfers = dict(self._transfers)
         rec.timing_ms = timing
         return rec, pieces, events, retreat.q_end
+
+    # --- singulation push -------------------------------------------------------------------
+    def _push_one(self, records: list[PickRecord], dets, tubers: dict, q_now: np.ndarray, pieces: list,
+                  owners: list[int], events: list[GripperEvent]) -> np.ndarray:
+        """Plan a push for the first skipped tuber that has no feasible pick and lies against
+        another (appended to ``pieces`` / ``owners`` / ``events``); the arm's configuration after it."""
+        for n, rec in enumerate(records):
+            if rec.status != "skipped" or not rec.reason.startswith("NoFeasibleCandidateError") \
+                    or rec.tuber not in tubers:
+                continue
+            t = time.perf_counter()
+            try:
+                push, new_pieces, q_end = self._push(rec.tuber, dets[rec.tuber], tubers, q_now)
+            except SpMotionError as exc:
+                rec.reason += f"; no push: {exc}"
+                rec.timing_ms["push"] = (time.perf_counter() - t) * 1e3
+                continue
+            rec.timing_ms["push"] = (time.perf_counter() - t) * 1e3
+            t0 = _duration(pieces)
+            for item in new_pieces:
+                pieces.append(item)
+                owners.append(n)
+            # the model's fingers are open as far as they go: so are the real ones from here on
+            events.append(GripperEvent(t0, "open", float(self.robot.gripper.max_opening)))
+            rec.push = push
+            rec.reason += f"; pushed {push.distance * 100:.0f} cm away from tuber {push.neighbour}: look again"
+            return q_end
+        return q_now
+
+    def _fingertip_box(self) -> tuple[float, float]:
+        """(m) The open fingers in the TCP frame: how far from the TCP their inner faces are
+        across the closing axis, and how far below the TCP their lowest points are."""
+        inner, depth = math.inf, 0.0
+        links = set(self.robot.gripper.finger_links)
+        gos = self.checker.geom_model.geometryObjects
+        for k, M in self.checker._tcp_rigid().items():
+            if self.checker._link_of[k] not in links:
+                continue
+            g = gos[k].geometry
+            g.computeLocalAABB()
+            lo, hi = np.asarray(g.aabb_local.min_), np.asarray(g.aabb_local.max_)
+            corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+            P = corners @ M.rotation.T + M.translation
+            inner = min(inner, float(np.min(np.abs(P[:, 1]))))
+            depth = max(depth, float(np.max(P[:, 2])))  # tool z points down
+        return inner, depth
+
+    def _push(self, i: int, det, tubers: dict, q_now: np.ndarray):
+        """Plan the push of tuber ``i`` away from its nearest neighbour (see :mod:`sp_motion.push`):
+        (PushPlan, pieces, q at the end); PlanningError when there is none."""
+        pc: PushConfig = self.config.push
+        target = tubers[i]
+        if target.shape != "capsule":
+            raise PlanningError("only a tuber fitted with a capsule is pushed")
+        near = [(body_distance(target, o), j) for j, o in tubers.items()
+                if j != i and _tuber_name(j) in self.checker.objects]
+        if not near:
+            raise PlanningError("no other tuber on the bed")
+        (gap, p_t, p_n), j = min(near, key=lambda x: x[0][0])
+        if gap > pc.touch_gap:
+            raise PlanningError(f"the nearest tuber ({j}) is {gap * 1e3:.0f} mm away: not what blocks the pick")
+        d = push_direction(target, p_t, p_n)
+        if d is None:
+            raise PlanningError("the tuber's axis is vertical")
+        R = push_rotation(target, d)
+        inner, depth = self._fingertip_box()
+        r = float(target.radius)
+        best = None
+        half = 0.5 * float(target.length)
+        # the middle first: a push there rolls it without turning it; towards the ends the
+        # bodies' round caps may leave a deeper V
+        for u in sorted(np.linspace(-1.0, 1.0, 9) * (half + 0.5 * r), key=abs):
+            p = axis_point(target, u)
+            k = 0
+            while best is None or k * pc.height_step < best[0]:
+                above = k * pc.height_step  # the fingertip's lowest point above the axis
+                k += 1
+                if above > pc.max_height * r:
+                    break
+                w = math.sqrt(max(r * r - above * above, 0.0))  # the body's half width there
+                s = inner - w - pc.clearance  # the inner fingertip just off the body
+                T = pin.SE3(R, np.array([p[0], p[1], p[2] + above + depth]) + s * d)
+                if not self.checker.tcp_contacts(T):
+                    best = (above, T)
+                    break
+        if best is None:
+            raise PlanningError(f"no fingertip height between it and tuber {j} up to "
+                                f"{pc.max_height:g} of its radius above its axis")
+        above, T0 = best
+        distance = float(np.clip(pc.gap - gap, pc.min_distance, pc.max_distance))
+        moved = pin.SE3(np.eye(3), distance * d)
+        self._check_sweep(i, target, moved, j, distance)
+        if det.grasp is not None and not self.cell.pick_region.contains((det.grasp.point + distance * d)[:2]):
+            raise PlanningError("pushed, it would leave the pick region")
+        T1 = pin.SE3(R, T0.translation + (distance + pc.clearance + 0.005) * d)  # +5 mm: the body is padded
+        up = np.array([0.0, 0.0, pc.approach])
+        T_pre, T_post = pin.SE3(R, T0.translation + up), pin.SE3(R, T1.translation + up)
+        name = _tuber_name(i)
+        q_pre = self.picker.ik.solve_many(T_pre, [q_now, self.q_home], posture=q_now, what="push pre-pose").q
+        self._transfers = {}
+        pieces = [("transfer", p) for p in self._timed_transfer(q_now, q_pre, "transfer")]
+        down = self._line(q_pre, T_pre, T0, "push_approach")
+        geom, M = target.geometry()
+        try:  # the fingers may touch the pushed tuber from the push on (it has moved from there on)
+            self.checker.add_object(name, geom, M, margin=0.0, allowed_links=self._gripper_links())
+            push = self._line(down.q_end, T0, T1, "push")
+            back = self._line(push.q_end, T1, T_post, "push_retreat")
+        finally:
+            self._restore(i, tubers)
+        pieces += [("push_approach", down), ("push", push), ("push_retreat", back)]
+        plan = PushPlan(tuber=i, neighbour=j, direction=d, distance=distance, start=T0, end=T1,
+                        height_above_axis=float(above))
+        return plan, pieces, back.q_end
+
+    def _check_sweep(self, i: int, target, moved: pin.SE3, neighbour: int, distance: float) -> None:
+        """The pushed body, moved by ``moved`` (world, away from ``neighbour``), keeps
+        ``sweep_clearance`` from every other body."""
+        import coal
+
+        clear = self.config.push.sweep_clearance
+        geom, M = target.geometry()
+        M = moved * M
+        tf = coal.Transform3s(M.rotation, M.translation)
+        gos = self.checker.geom_model.geometryObjects
+        req = coal.DistanceRequest()
+        for name in self.checker.objects:
+            if name in ("ground", "soil_floor", _tuber_name(i), _tuber_name(neighbour)):
+                continue
+            for g in self.checker._objects[name][0]:
+                Mg = gos[g].placement
+                res = coal.DistanceResult()
+                dist = coal.distance(geom, tf, gos[g].geometry, coal.Transform3s(Mg.rotation, Mg.translation), req, res)
+                if dist < clear:
+                    raise PlanningError(f"pushed {distance * 100:.0f} cm it would come "
+                                        f"within {max(dist, 0.0) * 1e3:.0f} mm of {name}")
 
     def _check_carried_lift(self, plan: PickPlan, name: str, tcp_T_body: pin.SE3, det=None) -> None:
         """The pick's lift with the tuber in the hand (attached already as ``name``, its body at

@@ -26,6 +26,7 @@ generator's ground truth); rates are over visible tubers.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import asdict, dataclass, field
 from typing import Annotated, Any, ClassVar, Literal
@@ -245,8 +246,8 @@ def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None,
 
         tr = franky.execute(cm, seq)
         timing["execution_s"] = time.perf_counter() - t3
-        outcomes = franky.classify(cfg, cm, cell, gt, rest, det_to_gt, [(w.rec, w.gid) for w in windows], tr,
-                                   set(map(int, remove_after_render)))
+        picks = [(w.rec, w.gid) for w in windows if w.kind == "pick"]
+        outcomes = franky.classify(cfg, cm, cell, gt, rest, det_to_gt, picks, tr, set(map(int, remove_after_render)))
         res = TrialResult(int(seed), cfg.engine, outcomes, float(seq.trajectory.duration), planning_ms, timing)
         if keep_artifacts:
             res.artifacts = TrialArtifacts(layout, scene, result, seq, tr, cm, det_to_gt)
@@ -260,20 +261,23 @@ def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None,
         cycle = float(seq.trajectory.duration)
     else:
         # Closed loop: execute the first pick, look again, plan again from where the arm is.
-        pieces, windows, t_off, attempts, crate = [], [], 0.0, {}, []
+        pieces, windows, t_off, attempts, pushes, crate = [], [], 0.0, {}, {}, []
         q_cur, seq_k, res_k, map_k = seq.q_start, seq, result, det_to_gt
-        for _ in range(2 * len(cm.tubers()) + 1):
+        for _ in range(3 * len(cm.tubers()) + 1):
             w = next((w for w in _windows(seq_k, map_k, body_index)), None)
             if w is None:
                 break
-            attempts[w.gid] = attempts.get(w.gid, 0) + 1
+            tally = pushes if w.kind == "push" else attempts
+            if w.kind == "push" and tally.get(w.gid, 0) >= 2:
+                break  # pushed twice already: what the planner would do next is the same
+            tally[w.gid] = tally.get(w.gid, 0) + 1
             shifted = _windows(seq_k, map_k, body_index, t_off)[:1]
-            pieces.append(_execute(engine, seq_k, shifted, cfg, t_off, w.rec.t_end))
+            pieces.append(_execute(engine, seq_k, shifted, cfg, t_off, w.t_end))
             windows += shifted
-            t_off += w.rec.t_end
+            t_off += w.t_end
             if w.rec.crate_body is not None:  # the planner's model of the crate, as a cell keeps it
                 crate.append(w.rec.crate_body)
-            q_cur = seq_k.trajectory.sample(np.array([w.rec.t_end]))[0][0]
+            q_cur = seq_k.trajectory.sample(np.array([w.t_end]))[0][0]
             cm.write_back()
             scene_k = render_layout(layout)  # the camera looks again
             tp = time.perf_counter()
@@ -321,7 +325,7 @@ def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None,
 
 @dataclass
 class _Window:
-    """One executed pick, absolute times (s)."""
+    """One executed pick (or push: ``kind``), absolute times (s)."""
 
     rec: Any
     gid: int
@@ -332,24 +336,30 @@ class _Window:
     t_lift_start: float
     t_lift: float
     t_release: float
+    kind: str = "pick"
 
 
 def _windows(seq, det_to_gt, body_index, t_off: float = 0.0) -> list[_Window]:
-    """The picked records of ``seq`` as windows (their times shifted by ``t_off``)."""
+    """The picked records of ``seq`` and its push (if any) as windows, in time order (their
+    times shifted by ``t_off``). A push's tuber may be touched during it; nothing is carried."""
     closes = [e for e in seq.gripper if e.action == "close"]
     opens = [e for e in seq.gripper if e.action == "open"]
     out = []
     for rec in seq.picks:
-        if rec.status != "picked":
-            continue
         gid = det_to_gt.get(rec.tuber, -1)
+        if rec.status != "picked":
+            if rec.push is not None:
+                p = rec.push
+                out.append(_Window(rec, gid, body_index.get(gid, -1), p.t_start + t_off, p.t_end + t_off,
+                                   math.inf, math.inf, math.inf, -math.inf, kind="push"))
+            continue
         seg = {s.name: s for s in rec.segments}
         t_close = next((e.t for e in closes if rec.t_start - 1e-9 <= e.t <= rec.t_end + 1e-9), seg["grasp"].t_start)
         t_lift = seg["lift"].t_end
         t_rel = next((e.t for e in opens if e.t > t_lift), rec.t_end)
         out.append(_Window(rec, gid, body_index.get(gid, -1), rec.t_start + t_off, rec.t_end + t_off,
                            t_close + t_off, seg["lift"].t_start + t_off, t_lift + t_off, t_rel + t_off))
-    return out
+    return sorted(out, key=lambda w: w.t_start)
 
 
 def _execute(engine, seq, windows, cfg, t_off: float, t_end: float | None):
@@ -442,25 +452,32 @@ def _classify(cfg, cm, cell, gt, rest, detected, windows, ex, removed, why=None)
         gone = tid in removed
         lift = float(np.max(traj[:, 2]) - z0[2]) if not gone else 0.0
         crate = bool(not gone and in_crate(cell, final))
-        mine = [w for w in windows if w.gid == tid]
+        mine = [w for w in windows if w.gid == tid and w.kind == "pick"]
+        pushed = [w for w in windows if w.gid == tid and w.kind == "push"]
         status, reason, events = "failed", "", []
+        # a push may touch its own tuber only, like a pick
+        events = [f"{e.t:.3f}s {e.a}-{e.b} {e.force:.0f}N (push)" for w in pushed for e in ex.events
+                  if w.t_start <= e.t <= w.t_end]
         if tid not in detected:
             reason = "not_detected"
         elif not mine:
-            reason = "no_plan"
-            if why and tid in why:
+            reason = "collision" if events else "no_plan"
+            if why and tid in why and not events:
                 events = [f"planner: {why[tid]}"]
         else:
             results = []
             for w in mine:
                 i_close, i_lift, i_start = ex.index(w.t_close), ex.index(w.t_lift), ex.index(w.t_start)
                 events += [f"{e.t:.3f}s {e.a}-{e.b} {e.force:.0f}N" for e in ex.events if w.t_start <= e.t <= w.t_end]
+                # where it lay before this pick: its rest, or where the last push before it left it
+                before = [p for p in pushed if p.t_end <= w.t_start]
+                ref = traj[ex.index(before[-1].t_end), :2] if before else z0[:2]
                 lifted = float(traj[i_lift, 2] - traj[i_close, 2]) if not gone else 0.0
                 held_end = ex.held[i_lift] == b_index
                 other = ex.held[i_lift]
                 if held_end and lifted >= cfg.lift_success:
                     results.append("ok")
-                elif float(np.linalg.norm(traj[i_start, :2] - z0[:2])) > cfg.disturb_distance and not gone:
+                elif float(np.linalg.norm(traj[i_start, :2] - ref)) > cfg.disturb_distance and not gone:
                     results.append("disturbed_other")
                 elif other >= 0 and other != b_index:
                     results.append("wrong_tuber")

@@ -1,0 +1,134 @@
+"""Singulation pushes: a tuber lying against another is pushed away from it, to be picked after
+the camera looks again.
+
+Two tubers lying side by side leave no room for a finger between them, so neither can be picked
+(on trial seeds 0-39, 29 of the 38 tubers with no feasible pick had another tuber within 5 mm).
+A person clears such a pair by rolling one away with a finger; this module plans that motion:
+
+  approach  the gripper, open as far as it goes, closing axis across the tuber and tool z down,
+            comes straight down (``push_approach``) until one fingertip sits in the V between the
+            two tubers' tops, just clear of the tuber to push — as low as the neighbour lets it
+  push      a straight horizontal TCP line of ``distance`` + the start clearance, away from the
+            neighbour and across the tuber's axis: the fingertip presses on the tuber's flank
+            above its axis and rolls / slides it away (``push``)
+  retreat   straight back up (``push_retreat``)
+
+The gripper may touch the pushed tuber during the push and the retreat only; the approach keeps
+the same clearance from it as from everything else. The tuber's body moved by ``distance`` must
+keep ``sweep_clearance`` from every other body (the other tubers, the clutter, the crate) and its
+grasp point must stay in the pick region, so that a push never shoves it into something else.
+
+:meth:`sp_motion.sequence.SequencePlanner.plan` plans at most one push per sequence, after every
+pick, for the first tuber it skipped that lies against another (``SequenceConfig.push``); the
+scene has changed after it, so what follows is to look again and plan again (what the closed-loop
+physics trials do). Frames: the robot base (world), metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from .config import ConfigModel, NonNegative, Positive
+from .trajectory import Segment
+
+#: Segment names of a push, in order (the transfer to it is a ``transfer``).
+PUSH_SEGMENTS = ("push_approach", "push", "push_retreat")
+
+
+class PushConfig(ConfigModel):
+    """Parameters of a singulation push (see the module docstring).
+
+    ``gap`` (m): the push moves the tuber until its body and the neighbour's are this far apart
+    (room for a finger and its opening margin), by at least ``min_distance`` and at most
+    ``max_distance`` (m). ``touch_gap`` (m): a tuber whose nearest
+    neighbour's body is closer than this is one a push can free (farther apart, what blocks its
+    pick is something else). ``clearance`` (m): the fingertip's gap to the tuber's body before the
+    push. ``max_height`` (fraction of the body's radius): the fingertip's lowest point at most this
+    far above the tuber's axis, so that the push presses on the flank, not the top.
+    ``height_step`` (m): resolution of the search for the lowest fingertip height.
+    ``approach`` (m): the straight line down starts this far above the push height.
+    ``sweep_clearance`` (m): the pushed body's clearance from every other body where it ends.
+    """
+
+    what = "push config"
+
+    gap: Positive = 0.03
+    min_distance: Positive = 0.03
+    max_distance: Positive = 0.08
+    touch_gap: NonNegative = 0.02
+    clearance: NonNegative = 0.003
+    max_height: Positive = 0.85
+    height_step: Positive = 0.002
+    approach: Positive = 0.08
+    sweep_clearance: NonNegative = 0.01
+
+
+@dataclass(kw_only=True)
+class PushPlan:
+    """A planned push of tuber ``tuber`` (detection index) away from ``neighbour``: the horizontal
+    unit ``direction`` (world), the ``distance`` (m) the tuber is pushed, the TCP poses (world)
+    where the push starts and ends, the fingertip's lowest point above the tuber's axis (m), and
+    the times (s, in the sequence trajectory) it starts and ends, with its segments."""
+
+    tuber: int
+    neighbour: int
+    direction: np.ndarray
+    distance: float
+    start: pin.SE3
+    end: pin.SE3
+    height_above_axis: float
+    t_start: float = 0.0
+    t_end: float = 0.0
+    segments: list[Segment] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return {"neighbour": int(self.neighbour), "direction": [round(float(v), 6) for v in self.direction],
+                "distance": round(float(self.distance), 6),
+                "start": [round(float(v), 6) for v in self.start.translation],
+                "end": [round(float(v), 6) for v in self.end.translation],
+                "height_above_axis": round(float(self.height_above_axis), 6)}
+
+
+def body_distance(a, b) -> tuple[float, np.ndarray, np.ndarray]:
+    """Distance (m) between two obstacles' bodies (:class:`perception.obstacles.Obstacle`) and
+    their nearest points (world)."""
+    import coal
+
+    ga, Ma = a.geometry()
+    gb, Mb = b.geometry()
+    req, res = coal.DistanceRequest(), coal.DistanceResult()
+    d = coal.distance(ga, coal.Transform3s(Ma.rotation, Ma.translation),
+                      gb, coal.Transform3s(Mb.rotation, Mb.translation), req, res)
+    return float(d), np.asarray(res.getNearestPoint1()).copy(), np.asarray(res.getNearestPoint2()).copy()
+
+
+def push_direction(target, p_target: np.ndarray, p_neighbour: np.ndarray) -> np.ndarray | None:
+    """The horizontal unit vector across ``target``'s axis pointing away from the neighbour
+    (whose nearest points to each other are ``p_target`` / ``p_neighbour``); None when the axis
+    is (nearly) vertical."""
+    a = np.array([target.axis[0], target.axis[1], 0.0])
+    if np.linalg.norm(a) < 1e-6:
+        return None
+    a /= np.linalg.norm(a)
+    n = np.array([-a[1], a[0], 0.0])
+    away = np.asarray(p_target) - np.asarray(p_neighbour)
+    if abs(float(n @ away)) < 1e-9:  # touching exactly on the axis line: from the centres
+        away = target.centre - np.asarray(p_neighbour)
+    return n if float(n @ away) >= 0 else -n
+
+
+def push_rotation(target, direction: np.ndarray) -> np.ndarray:
+    """Top-down tool rotation (world) for a push: tool z down, tool y (the closing axis) along
+    ``direction``, tool x along the tuber's horizontal axis."""
+    z = np.array([0.0, 0.0, -1.0])
+    y = np.asarray(direction, dtype=float)
+    x = np.cross(y, z)
+    return np.column_stack([x, y, z])
+
+
+def axis_point(target, u: float) -> np.ndarray:
+    """The point of the capsule ``target``'s axis ``u`` (m) from its centre along its axis."""
+    return target.centre + float(u) * target.axis
