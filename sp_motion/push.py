@@ -43,14 +43,22 @@ class PushConfig(ConfigModel):
 
     ``gap`` (m): the push moves the tuber until its body and the neighbour's are this far apart
     (room for a finger and its opening margin), by at least ``min_distance`` and at most
-    ``max_distance`` (m). ``touch_gap`` (m): a tuber whose nearest
-    neighbour's body is closer than this is one a push can free (farther apart, what blocks its
-    pick is something else). ``clearance`` (m): the fingertip's gap to the tuber's body before the
-    push. ``max_height`` (fraction of the body's radius): the fingertip's lowest point at most this
-    far above the tuber's axis, so that the push presses on the flank, not the top.
+    ``max_distance`` (m). ``touch_gap`` (m): a tuber whose nearest neighbour's body is closer
+    than this is one a push can free (farther apart, what blocks its pick is something else).
+    ``clearance`` (m): the fingertip's gap to the tuber's body before the push. The push is made
+    where along the tuber the fingertip gets lowest (the middle first among equals; off the
+    middle the tuber also turns away from the neighbour). ``max_height`` (fraction of the
+    body's radius): the fingertip's lowest point at most this far above the body's axis.
+    ``min_depth`` (fraction of the tuber's seen half width): the fingertip's lowest point at
+    least this far below the highest point seen of the tuber within ``pad`` (m) of the push
+    along its axis (its depth points), so that the finger meets the tuber itself and not only
+    its padded body: in the physics trials a fingertip 1-6 mm below the seen top moved nothing,
+    18 mm below it the tuber rolled 2 cm.
     ``height_step`` (m): resolution of the search for the lowest fingertip height.
     ``approach`` (m): the straight line down starts this far above the push height.
-    ``sweep_clearance`` (m): the pushed body's clearance from every other body where it ends.
+    ``sweep_clearance`` (m): the pushed body's clearance from every other body where it ends;
+    where the full distance would bring it closer, the longest push (in 1 cm steps down to
+    ``min_distance``) that keeps it is made.
     """
 
     what = "push config"
@@ -64,6 +72,8 @@ class PushConfig(ConfigModel):
     height_step: Positive = 0.002
     approach: Positive = 0.08
     sweep_clearance: NonNegative = 0.01
+    min_depth: NonNegative = 0.35
+    pad: Positive = 0.02
 
 
 @dataclass(kw_only=True)

@@ -852,33 +852,49 @@ class SequencePlanner:
         R = push_rotation(target, d)
         inner, depth = self._fingertip_box()
         r = float(target.radius)
+        seen = self._visible_points(det)
+        half_width = 0.5 * float(det.width_m) if getattr(det, "width_m", None) else r
         best = None
         half = 0.5 * float(target.length)
         # the middle first: a push there rolls it without turning it; towards the ends the
         # bodies' round caps may leave a deeper V
         for u in sorted(np.linspace(-1.0, 1.0, 9) * (half + 0.5 * r), key=abs):
             p = axis_point(target, u)
+            top = math.inf  # the highest point seen of the tuber about here
+            if seen is not None:
+                near = seen[np.abs((seen - target.centre) @ target.axis - u) <= pc.pad]
+                top = float(np.max(near[:, 2])) if len(near) else -math.inf
             k = 0
             while best is None or k * pc.height_step < best[0]:
                 above = k * pc.height_step  # the fingertip's lowest point above the axis
                 k += 1
-                if above > pc.max_height * r:
+                if above > pc.max_height * r or p[2] + above > top - pc.min_depth * half_width:
                     break
                 w = math.sqrt(max(r * r - above * above, 0.0))  # the body's half width there
                 s = inner - w - pc.clearance  # the inner fingertip just off the body
                 T = pin.SE3(R, np.array([p[0], p[1], p[2] + above + depth]) + s * d)
-                if not self.checker.tcp_contacts(T):
+                if not self.checker.tcp_contacts(T, slack=-0.001):  # 1 mm more: the IK's tolerance
                     best = (above, T)
                     break
         if best is None:
-            raise PlanningError(f"no fingertip height between it and tuber {j} up to "
-                                f"{pc.max_height:g} of its radius above its axis")
+            raise PlanningError(f"no room for a fingertip between it and tuber {j} low enough to "
+                                f"meet it ({pc.min_depth:g} of its half width below its top)")
         above, T0 = best
-        distance = float(np.clip(pc.gap - gap, pc.min_distance, pc.max_distance))
-        moved = pin.SE3(np.eye(3), distance * d)
-        self._check_sweep(i, target, moved, j, distance)
-        if det.grasp is not None and not self.cell.pick_region.contains((det.grasp.point + distance * d)[:2]):
-            raise PlanningError("pushed, it would leave the pick region")
+        want = float(np.clip(pc.gap - gap, pc.min_distance, pc.max_distance))
+        last: PlanningError | None = None
+        for distance in [want, *np.arange(np.floor(want * 100 - 1e-6) / 100, pc.min_distance - 1e-9, -0.01)]:
+            try:
+                self._check_sweep(i, target, pin.SE3(np.eye(3), distance * d), j, distance)
+                if det.grasp is not None and \
+                        not self.cell.pick_region.contains((det.grasp.point + distance * d)[:2]):
+                    raise PlanningError(f"pushed {distance * 100:.0f} cm, it would leave the pick region")
+                break
+            except PlanningError as exc:
+                last = exc
+        else:
+            assert last is not None
+            raise last
+        distance = float(distance)
         T1 = pin.SE3(R, T0.translation + (distance + pc.clearance + 0.005) * d)  # +5 mm: the body is padded
         up = np.array([0.0, 0.0, pc.approach])
         T_pre, T_post = pin.SE3(R, T0.translation + up), pin.SE3(R, T1.translation + up)

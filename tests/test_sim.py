@@ -113,3 +113,22 @@ def test_franky_sim_engine_agrees_with_mujoco():
     for a, b in zip(mj.tubers, fs.tubers):
         assert a.id == b.id and b.lift_height_m >= 0.10
         assert np.linalg.norm(np.subtract(a.final_position[:2], b.final_position[:2])) < 0.03
+
+
+@pytest.mark.slow
+def test_a_push_moves_a_tuber_away_from_its_neighbour_in_physics():
+    """Trial seed 0 of the default trials: a tuber against another has no feasible pick; it is
+    pushed (sp_motion.push) and MuJoCo moves it ≥ 2 cm from where it lay, touching nothing it
+    may not (no collision anywhere); without pushes it does not move."""
+    from sp_motion.sequence import SequenceConfig
+
+    pushed = run_trial(0, TrialConfig())
+    hit = [t for t in pushed.tubers if any("pushed" in e for e in t.events)]
+    assert hit, [(t.id, t.reason, t.events[:1]) for t in pushed.tubers]
+    assert not any(t.reason == "collision" for t in pushed.tubers)
+    plain = {t.id: t for t in run_trial(0, TrialConfig(sequence=SequenceConfig())).tubers}
+    for t in hit:
+        moved = np.linalg.norm(np.subtract(t.final_position, t.rest_position)[:2])
+        assert moved >= 0.02, (t.id, moved)
+        assert plain[t.id].status == "failed"
+        assert np.linalg.norm(np.subtract(plain[t.id].final_position, plain[t.id].rest_position)[:2]) < 0.005

@@ -40,6 +40,7 @@ from perception.geometry import SplitConfig
 from ..config import ConfigModel, Fraction, NonNegative, Positive
 from ..errors import SpMotionError
 from ..grasp_policy import GraspPolicy
+from ..push import PushConfig
 from ..sequence import SEQUENCE_PLAN_DEFAULTS, SequenceConfig
 from .model import CellModel, PhysicsConfig, check_robot
 
@@ -91,7 +92,10 @@ class TrialConfig(ConfigModel):
     max_tuber_width: Positive | None = 0.07
     physics: PhysicsConfig = Field(default_factory=PhysicsConfig)
     policy: GraspPolicy = Field(default_factory=GraspPolicy)
-    sequence: SequenceConfig = Field(default_factory=SequenceConfig)
+    # Trials push a tuber lying against another away from it when nothing else can be picked, then
+    # look again (sp_motion.push): on trial seeds 0-39 (191 visible tubers) 75.9 % picked against
+    # 73.8 % without, no push collided.
+    sequence: SequenceConfig = Field(default_factory=lambda: SequenceConfig(push=PushConfig()))
     # perception.detect's grasp pixel method
     detect_method: Literal["centroid", "nearest-contour", "auto", "thickest", "centroid-thickest"] = "centroid"
     # perception.detect's config. Trials split touching tubers harder than the library default

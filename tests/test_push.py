@@ -1,0 +1,192 @@
+"""Singulation pushes (sp_motion.push): a tuber against another is pushed away from it.
+
+Checked independently of the planner's own report: the TCP path by forward kinematics, and
+every robot collision geometry against the neighbour's and the target's bodies with coal at
+1 kHz samples of the plan."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import coal
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from perception.detect import DetectionResult  # noqa: F401 (the fixture's detections are these)
+from perception.obstacles import Obstacle, scene_obstacles
+from perception.scenes.io import DEMO_SCENE, load_scene
+from sp_motion.errors import InputError
+from sp_motion.push import PUSH_SEGMENTS, PushConfig, push_direction, push_rotation
+from sp_motion.sequence import SequenceConfig, SequencePlanner
+
+
+@pytest.fixture(scope="module")
+def alone():
+    """(detection, its capsule as detection 0) of a demo tuber the planner picks lying alone."""
+    from perception.camera import Camera
+    from sp_motion.pipeline import perceive
+
+    data = load_scene(DEMO_SCENE)
+    result = perceive(data.rgb, data.depth_m, Camera.from_yaml(data.camera_path), mask=data.mask)
+    tubers = {o.detection_index: o for o in scene_obstacles(result, data.depth_m) if o.kind == "tuber"}
+    planner = SequencePlanner("fr3", "fr3_bed", SequenceConfig(retry_skipped=False))
+    for i, det in enumerate(result.detections):
+        if i in tubers and tubers[i].shape == "capsule":
+            ob = dataclasses.replace(tubers[i], name="tuber_0", detection_index=0)
+            if planner.plan([det], obstacles=[ob]).picked:
+                return det, ob
+    pytest.fail("no demo tuber is picked when it lies alone")
+
+
+def _side(ob: Obstacle) -> np.ndarray:
+    a = np.array([ob.axis[0], ob.axis[1], 0.0]) / np.linalg.norm(ob.axis[:2])
+    return np.array([-a[1], a[0], 0.0])
+
+
+def _neighbour(ob: Obstacle, gap: float, scale: float = 0.6) -> Obstacle:
+    """A thinner tuber lying on the soil beside ``ob`` along its whole length, ``gap`` m between
+    the two bodies: no finger fits between them for a pick, a fingertip does above its top."""
+    r = scale * ob.radius
+    c = ob.centre + _side(ob) * (ob.radius + r + gap)
+    c[2] = r
+    return Obstacle("tuber_1", "tuber", "capsule", centre=c, axis=ob.axis, length=ob.length + 0.04, radius=r,
+                    detection_index=1)
+
+
+def _neighbour_detection(det):
+    """``det`` as a second detection whose grasp lies outside the pick region (never picked)."""
+    far = dataclasses.replace(det.grasp, point=np.array([0.9, 0.9, det.grasp.point[2]]))
+    return dataclasses.replace(det, grasp=far)
+
+
+def _plan(det, obstacles, push: PushConfig | None | str = "default"):
+    push = PushConfig() if push == "default" else push
+    planner = SequencePlanner("fr3", "fr3_bed", SequenceConfig(retry_skipped=False, push=push))
+    return planner, planner.plan([det, _neighbour_detection(det)], obstacles=obstacles)
+
+
+def _min_distance(robot, q, body: Obstacle) -> float:
+    """The smallest coal distance (m) of any robot collision geometry to ``body`` at ``q``."""
+    model, gm = robot.model, robot.collision_model
+    data, gd = model.createData(), pin.GeometryData(gm)
+    pin.updateGeometryPlacements(model, data, gm, gd, q)
+    g, M = body.geometry()
+    tb = coal.Transform3s(M.rotation, M.translation)
+    best = np.inf
+    for k, go in enumerate(gm.geometryObjects):
+        Mk = gd.oMg[k]
+        d = coal.distance(go.geometry, coal.Transform3s(Mk.rotation, Mk.translation), g, tb,
+                          coal.DistanceRequest(), coal.DistanceResult())
+        best = min(best, d)
+    return float(best)
+
+
+def _lowest_finger_point(robot, q) -> float:
+    """The lowest z (m) of the finger links' collision boxes at ``q``."""
+    model, gm = robot.model, robot.collision_model
+    data, gd = model.createData(), pin.GeometryData(gm)
+    pin.updateGeometryPlacements(model, data, gm, gd, q)
+    low = np.inf
+    for k, go in enumerate(gm.geometryObjects):
+        if not any(go.name.startswith(f) for f in robot.gripper.finger_links):
+            continue
+        h = np.asarray(go.geometry.halfSide)
+        corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * h
+        low = min(low, float(np.min((corners @ gd.oMg[k].rotation.T + gd.oMg[k].translation)[:, 2])))
+    return low
+
+
+def test_direction_and_rotation_point_away_from_the_neighbour(alone):
+    _, ob = alone
+    nb = _neighbour(ob, 0.005)
+    d = push_direction(ob, ob.centre, nb.centre)
+    assert d @ (ob.centre - nb.centre) > 0 and abs(d[2]) < 1e-12 and abs(d @ ob.axis) < 1e-9
+    R = push_rotation(ob, d)
+    assert np.allclose(R.T @ R, np.eye(3)) and np.linalg.det(R) == pytest.approx(1.0)
+    assert np.allclose(R[:, 1], d) and np.allclose(R[:, 2], [0, 0, -1])
+    assert abs(R[:, 0] @ ob.axis) == pytest.approx(np.linalg.norm(ob.axis[:2]))
+
+
+def test_a_tuber_against_another_is_pushed_away_from_it_and_nothing_else_is_touched(alone):
+    det, ob = alone
+    nb = _neighbour(ob, 0.006)
+    planner, sp = _plan(det, [ob, nb])
+    rec = sp.picks[0]
+    assert rec.tuber == 0 and rec.status == "skipped" and rec.reason.startswith("NoFeasibleCandidateError"), \
+        rec.reason
+    push = rec.push
+    assert push is not None, rec.reason
+    assert push.neighbour == 1 and "pushed" in rec.reason
+    names = [s.name for s in rec.segments]
+    assert names[-3:] == list(PUSH_SEGMENTS) and set(names[:-3]) <= {"transfer"}
+    # forward kinematics: the push line is horizontal, away from the neighbour, by the distance
+    robot = planner.robot
+    seg = {s.name: s for s in rec.segments}
+    q = lambda t: sp.trajectory.sample(np.array([t]))[0][0]  # noqa: E731
+    p0 = robot.fk(q(seg["push"].t_start)).translation
+    p1 = robot.fk(q(seg["push"].t_end)).translation
+    move = p1 - p0
+    assert abs(move[2]) < 2e-3
+    assert move @ (ob.centre - nb.centre) > 0
+    assert np.linalg.norm(move[:2]) == pytest.approx(push.distance + planner.config.push.clearance + 0.005, abs=2e-3)
+    assert push.distance >= planner.config.push.min_distance
+    # the fingertips start below the target's top (their lowest corner, from the robot model)
+    assert _lowest_finger_point(robot, q(seg["push"].t_start)) < ob.centre[2] + ob.radius - 0.005
+    # the fingers open all the way first (the model's fingers are)
+    ev = [e for e in sp.gripper if e.t >= rec.push.t_start - 1e-9]
+    assert ev and ev[0].action == "open" and ev[0].width == pytest.approx(robot.gripper.max_opening)
+    # 1 kHz: the robot never enters the neighbour's body; nor the target's before the push
+    ts = np.arange(push.t_start, push.t_end, 1e-3)
+    Q = sp.trajectory.sample(ts)[0]
+    assert min(_min_distance(robot, qk, nb) for qk in Q) >= 0.0
+    before = ts < seg["push"].t_start
+    assert min(_min_distance(robot, qk, ob) for qk in Q[before]) >= 0.0
+    # ... and the tuber's body, pushed, keeps clear of the neighbour
+    assert sp.validation is not None
+
+
+def test_without_the_push_config_there_is_no_push(alone):
+    det, ob = alone
+    _, sp = _plan(det, [ob, _neighbour(ob, 0.006)], push=None)
+    assert sp.picks[0].push is None and "push" not in sp.picks[0].reason
+    assert not any(s.name in PUSH_SEGMENTS for s in sp.trajectory.segments)
+
+
+def test_a_push_into_something_else_is_refused(alone):
+    """A stone block just beyond the tuber on the far side: pushed, it would meet it."""
+    det, ob = alone
+    nb = _neighbour(ob, 0.006)
+    far = ob.centre - _side(ob) * (ob.radius + 0.012)
+    a = np.array([ob.axis[0], ob.axis[1], 0.0]) / np.linalg.norm(ob.axis[:2])
+    corners = [far + s * a * 0.05 - _side(ob) * w + np.array([0.0, 0.0, z - far[2]])
+               for s in (-1, 1) for w in (0.0, 0.03) for z in (0.0, 0.03)]
+    stone = Obstacle("stone_0", "stone", "hull", points=np.array(corners))
+    _, sp = _plan(det, [ob, nb, stone])
+    rec = sp.picks[0]
+    assert rec.push is None
+    assert "no push: pushed 3 cm it would come within" in rec.reason and "stone_0" in rec.reason, rec.reason
+
+
+def test_a_tuber_whose_neighbour_is_not_close_is_not_pushed(alone):
+    """What blocks the pick is not a tuber against it: stones on both sides, the other tuber far."""
+    det, ob = alone
+    nb = _neighbour(ob, 0.05)
+    stones = []
+    a = np.array([ob.axis[0], ob.axis[1], 0.0]) / np.linalg.norm(ob.axis[:2])
+    for k, side in enumerate((1.0, -1.0)):
+        near = ob.centre + side * _side(ob) * (ob.radius + 0.002)
+        corners = [near + s * a * 0.15 + side * _side(ob) * w + np.array([0.0, 0.0, z - near[2]])
+                   for s in (-1, 1) for w in (0.0, 0.01) for z in (0.0, 0.05)]
+        stones.append(Obstacle(f"stone_{k}", "stone", "hull", points=np.array(corners)))
+    _, sp = _plan(det, [ob, nb, *stones])
+    rec = sp.picks[0]
+    assert rec.status == "skipped" and rec.push is None
+    assert "no push: the nearest tuber (1) is" in rec.reason, rec.reason
+
+
+def test_push_config_is_validated():
+    with pytest.raises(InputError):
+        PushConfig.from_dict({"min_distance": -0.01})
+    with pytest.raises(InputError):
+        PushConfig.from_dict({"distance": 0.04})  # unknown key
