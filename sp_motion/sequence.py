@@ -57,7 +57,7 @@ SEQUENCE_PLAN_DEFAULTS: dict[str, Any] = {"yaw_offsets_deg": [25.0, -25.0, 50.0,
                                          "yawed_slide_max_m": 0.02}
 #: Pieces of one pick-and-place, in order.
 SEQUENCE_SEGMENTS = ("transfer", "approach", "grasp", "lift", "transfer_place", "place", "release",
-                     "retreat", *PUSH_SEGMENTS)
+                     "retreat")
 
 
 class SequenceConfig(ConfigModel):
@@ -162,7 +162,8 @@ class CrateBody:
 @dataclass(kw_only=True)
 class SequencePlan:
     """A validated, timed pick-and-place sequence: one continuous ``trajectory`` from ``q_start``
-    (segments named as in :data:`SEQUENCE_SEGMENTS`, plus a final ``home``), its gripper events,
+    (segments named as in :data:`SEQUENCE_SEGMENTS`, a push's as in
+    :data:`sp_motion.push.PUSH_SEGMENTS`, plus a final ``home``), its gripper events,
     ``picks`` in the order planned (skipped ones included), the ``obstacles`` used and the cell."""
 
     robot: Robot

@@ -14,7 +14,8 @@ JSON layout (SI units, joint order of ``joint_names``, base frame; poses 4×4 ro
      "obstacles": [Obstacle.to_dict()], "cell": WorkCell.to_dict(),
      "limits": {"q_min", "q_max", "qd_max", "qdd_max", "qddd_max"}, "timing_ms": {..}}
 
-Segment names are :data:`sp_motion.sequence.SEQUENCE_SEGMENTS` and ``home``. Samples are at
+Segment names are :data:`sp_motion.sequence.SEQUENCE_SEGMENTS`, a push's
+:data:`sp_motion.push.PUSH_SEGMENTS` (a skipped tuber's) and ``home``. Samples are at
 ``t_k = k·dt`` up to the first sample at/after the end (the final state, at rest), like
 ``sp_motion.plan/1``; floats are written with Python's shortest round-trip repr, so reading gives
 the same bits and rewriting a file read back gives the same bytes.
@@ -53,9 +54,10 @@ TRANSFER_METHODS = ("direct", "via", "ompl")
 
 def segment_names() -> tuple[str, ...]:
     """Segment names a sequence file may hold: the sequence's pieces and ``home``."""
+    from .push import PUSH_SEGMENTS
     from .sequence import SEQUENCE_SEGMENTS
 
-    return (*SEQUENCE_SEGMENTS, "home")
+    return (*SEQUENCE_SEGMENTS, *PUSH_SEGMENTS, "home")
 
 
 @dataclass(frozen=True)

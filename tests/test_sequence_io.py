@@ -24,6 +24,7 @@ from sp_motion.sequence_io import (
     SCHEMA,
     SequenceFile,
     read_sequence_json,
+    segment_names,
     sequence_csv_text,
     sequence_json_text,
     write_sequence_csv,
@@ -117,7 +118,7 @@ def _set(path: str, value):
 
 
 _DELETE = object()
-_NAMES = ", ".join([*SEQUENCE_SEGMENTS, "home"])
+_NAMES = ", ".join(segment_names())
 
 MALFORMED = {
     "missing key": (_set("cell", _DELETE), "missing key 'cell'"),
