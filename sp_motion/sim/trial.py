@@ -26,6 +26,7 @@ generator's ground truth); rates are over visible tubers.
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from dataclasses import asdict, dataclass, field
@@ -36,6 +37,7 @@ from pydantic import Field
 
 from perception.detect import DetectConfig
 from perception.geometry import SplitConfig
+from perception.track import carry_over
 
 from ..config import ConfigModel, Fraction, NonNegative, Positive
 from ..errors import SpMotionError
@@ -104,6 +106,9 @@ class TrialConfig(ConfigModel):
     # step cut single tubers apart (29.8 %).
     detect: DetectConfig = Field(default_factory=lambda: DetectConfig(depth_cut_m=0.004,
                                                                       split=SplitConfig(neck_ratio=0.75)))
+    # closed loop: an earlier detection that the new look does not cover, where the depth has not
+    # changed, is planned again (perception.track.carry_over)
+    carry_over: bool = True
     lift_success: Positive = 0.10
     disturb_distance: Positive = 0.03
     contact_force: Positive = 10.0
@@ -227,6 +232,7 @@ def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None,
     camera = Camera.from_dict(scene.camera)
     result = perceive(scene.rgb, scene.depth_m, camera, config=cfg.detect, method=cfg.detect_method)
     det_to_gt = match_detections(result, scene.instance)
+    seen = [(copy.copy(d), scene.depth_m) for d in result.detections]  # as detected, before the policy
     cfg.policy.apply_to(result, float(cell.ground_z), scene.depth_m)
     timing["perception_s"] = time.perf_counter() - t1
     t2 = time.perf_counter()
@@ -286,6 +292,11 @@ def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None,
             scene_k = render_layout(layout)  # the camera looks again
             tp = time.perf_counter()
             res_k = perceive(scene_k.rgb, scene_k.depth_m, camera, config=cfg.detect, method=cfg.detect_method)
+            if cfg.carry_over:  # what was seen before where nothing moved still holds (perception.track)
+                back = carry_over(seen, res_k, scene_k.depth_m)
+                seen = [(copy.copy(d), scene_k.depth_m) for d in res_k.detections] + \
+                    [(d, dep) for d, dep in seen if any(d is b for b in back)]
+                res_k.detections = list(res_k.detections) + [copy.copy(d) for d in back]
             map_k = match_detections(res_k, scene_k.instance)
             timing["perception_s"] += time.perf_counter() - tp
             detected |= set(map_k.values())
