@@ -122,13 +122,28 @@ def test_a_push_moves_a_tuber_away_from_its_neighbour_in_physics():
     may not (no collision anywhere); without pushes it does not move."""
     from sp_motion.sequence import SequenceConfig
 
-    pushed = run_trial(0, TrialConfig())
-    hit = [t for t in pushed.tubers if any("pushed" in e for e in t.events)]
-    assert hit, [(t.id, t.reason, t.events[:1]) for t in pushed.tubers]
+    cfg = TrialConfig(carry_over=False)  # (with it, the pushed tuber is picked after the push too)
+    pushed = run_trial(0, cfg)
+    hit = [t for t in pushed.tubers if t.pushes]
+    assert hit and all(any("pushed" in e for e in t.events) for t in hit), \
+        [(t.id, t.reason, t.events[:1]) for t in pushed.tubers]
     assert not any(t.reason == "collision" for t in pushed.tubers)
-    plain = {t.id: t for t in run_trial(0, TrialConfig(sequence=SequenceConfig())).tubers}
+    plain = {t.id: t for t in run_trial(0, TrialConfig(carry_over=False, sequence=SequenceConfig())).tubers}
+    assert not any(t.pushes for t in plain.values())
     for t in hit:
         moved = np.linalg.norm(np.subtract(t.final_position, t.rest_position)[:2])
         assert moved >= 0.02, (t.id, moved)
         assert plain[t.id].status == "failed"
         assert np.linalg.norm(np.subtract(plain[t.id].final_position, plain[t.id].rest_position)[:2]) < 0.005
+
+
+@pytest.mark.slow
+def test_a_tuber_a_later_look_loses_is_planned_from_the_earlier_one():
+    """Trial seed 12: after the first pick the next look merges two touching tubers into one
+    rejected outline; their depth is unchanged, so their earlier detections are planned again
+    (perception.track.carry_over) and both end in the crate — without it, neither is picked."""
+    without = {t.id: t for t in run_trial(12, TrialConfig(carry_over=False)).tubers}
+    lost = [i for i, t in without.items() if any("seen in an earlier image" in e for e in t.events)]
+    assert lost
+    kept = {t.id: t for t in run_trial(12, TrialConfig()).tubers}
+    assert all(kept[i].status == "placed" for i in lost), [(i, kept[i].status, kept[i].reason) for i in lost]

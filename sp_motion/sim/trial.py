@@ -18,7 +18,16 @@ Outcomes (``TuberOutcome.status`` / ``reason``):
   ``wrong_tuber`` (the fingers lifted another body), ``missed`` (the fingers closed on nothing),
   ``slipped`` (held after closing, lost before the end of the lift), ``disturbed_other`` (an
   earlier pick moved it more than ``disturb_distance`` before its own grasp, and its grasp
-  failed).
+  failed; a push of it, see below, does not count).
+
+Closed loop (``replan="each_pick"``): after each executed pick the camera looks again and the
+rest is planned again from where the arm is. When nothing can be picked but a tuber lies against
+another, the sequence ends with a singulation push (:mod:`sp_motion.push`; at most two per
+tuber), executed like a pick — the fingers may touch the pushed tuber only, any other contact
+above ``contact_force`` makes it a ``collision`` — and the camera looks again
+(``TuberOutcome.pushes`` counts them). An earlier detection that the new look does not cover,
+where the depth has not changed, is planned again (``carry_over``;
+:func:`perception.track.carry_over`).
 
 A tuber counts as *visible* when the camera sees at least ``visible_fraction`` of it (the
 generator's ground truth); rates are over visible tubers.
@@ -128,6 +137,7 @@ class TuberOutcome:
     in_crate: bool
     detection: int | None = None
     events: list[str] = field(default_factory=list)
+    pushes: int = 0  # singulation pushes executed for it (sp_motion.push)
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -509,5 +519,5 @@ def _classify(cfg, cm, cell, gt, rest, detected, windows, ex, removed, why=None)
                 reason = results[-1]
         outs.append(TuberOutcome(int(tid), g.get("shape_class") or "unclassified", visible, status, reason,
                                  round(lift, 6), [round(float(x), 6) for x in z0],
-                                 [round(float(x), 6) for x in final], crate, None, events))
+                                 [round(float(x), 6) for x in final], crate, None, events, len(pushed)))
     return outs
