@@ -430,7 +430,7 @@ class SequencePlanner:
         raise PlanningError(f"no place at drop point {k}: {last}" if last else f"no place at drop point {k}")
 
     # --- main --------------------------------------------------------------------------------
-    def plan(self, detections, q_start=None, *, obstacles=None, depth=None, crate=()) -> SequencePlan:
+    def plan(self, detections, q_start=None, *, obstacles=None, depth=None, crate=(), no_push=()) -> SequencePlan:
         """Plan the sequence for ``detections`` (a :class:`perception.detect.DetectionResult` or
         a list of detections with base-frame points).
 
@@ -439,7 +439,9 @@ class SequencePlanner:
         aligned ``depth`` image, the clutter seen in it (:func:`perception.obstacles.scene_obstacles`).
         ``crate``: tubers already in the crate (an earlier plan's ``SequencePlan.crate``, e.g. when
         the bed is looked at and planned again after every pick): obstacles for every link and the
-        carried tuber, and supports for the stacking rule.
+        carried tuber, and supports for the stacking rule. ``no_push``: base-frame points; a
+        tuber whose grasp point lies within ``SequenceConfig.push.touch_gap`` + 2 cm of one is not
+        pushed (e.g. one pushed before without being freed).
         """
         t_all = time.perf_counter()
         robot, cfg = self.robot, self.config
@@ -501,7 +503,7 @@ class SequencePlanner:
                 events += [GripperEvent(e.t + t0, e.action, e.width) for e in new_events]
                 q_now = q_end
         if cfg.push is not None:
-            q_now = self._push_one(records, dets, tubers, q_now, pieces, owners, events)
+            q_now = self._push_one(records, dets, tubers, q_now, pieces, owners, events, no_push)
         if cfg.return_home and np.max(np.abs(q_now - self.q_home)) > 1e-9:
             for p in self._timed_transfer(q_now, self.q_home, "home"):
                 pieces.append(("home", p))
@@ -789,12 +791,17 @@ class SequencePlanner:
 
     # --- singulation push -------------------------------------------------------------------
     def _push_one(self, records: list[PickRecord], dets, tubers: dict, q_now: np.ndarray, pieces: list,
-                  owners: list[int], events: list[GripperEvent]) -> np.ndarray:
+                  owners: list[int], events: list[GripperEvent], no_push=()) -> np.ndarray:
         """Plan a push for the first skipped tuber that has no feasible pick and lies against
         another (appended to ``pieces`` / ``owners`` / ``events``); the arm's configuration after it."""
+        avoid = np.asarray(no_push, dtype=float).reshape(-1, 3)
+        near = self.config.push.touch_gap + 0.02
         for n, rec in enumerate(records):
             if rec.status != "skipped" or not rec.reason.startswith("NoFeasibleCandidateError") \
                     or rec.tuber not in tubers:
+                continue
+            if len(avoid) and rec.grasp is not None and \
+                    np.min(np.linalg.norm(avoid[:, :2] - rec.grasp.point[:2], axis=1)) <= near:
                 continue
             t = time.perf_counter()
             try:
@@ -1071,8 +1078,8 @@ def _duration(pieces) -> float:
 
 def plan_sequence(robot: Robot | str, detections, cell: WorkCell | str, q_start=None,
                   config: SequenceConfig | None = None, *, plan_config: PlanConfig | None = None,
-                  obstacles=None, depth=None, crate=()) -> SequencePlan:
+                  obstacles=None, depth=None, crate=(), no_push=()) -> SequencePlan:
     """Plan picking every detected tuber and placing it in the cell's crate (see the module
     docstring and :meth:`SequencePlanner.plan`)."""
     return SequencePlanner(robot, cell, config, plan_config).plan(detections, q_start, obstacles=obstacles,
-                                                                  depth=depth, crate=crate)
+                                                                  depth=depth, crate=crate, no_push=no_push)

@@ -281,15 +281,27 @@ def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None,
         cycle = float(seq.trajectory.duration)
     else:
         # Closed loop: execute the first pick, look again, plan again from where the arm is.
-        pieces, windows, t_off, attempts, pushes, crate = [], [], 0.0, {}, {}, []
-        q_cur, seq_k, res_k, map_k = seq.q_start, seq, result, det_to_gt
-        for _ in range(3 * len(cm.tubers()) + 1):
+        pieces, windows, t_off, attempts, pushes, crate, no_push = [], [], 0.0, {}, {}, [], []
+        q_cur, seq_k, res_k, map_k, scene_k = seq.q_start, seq, result, det_to_gt, scene
+        for _ in range(4 * len(cm.tubers()) + 1):
             w = next((w for w in _windows(seq_k, map_k, body_index)), None)
             if w is None:
                 break
             tally = pushes if w.kind == "push" else attempts
             if w.kind == "push" and tally.get(w.gid, 0) >= 2:
-                break  # pushed twice already: what the planner would do next is the same
+                # pushed twice already: plan again without pushing it (another may be pushable)
+                no_push.append(w.rec.grasp.point)
+                tq = time.perf_counter()
+                try:
+                    seq_k = plan_sequence(robot, res_k, cell, q_start=q_cur, config=cfg.sequence,
+                                          depth=scene_k.depth_m, plan_config=plan_config, crate=crate,
+                                          no_push=no_push)
+                except SpMotionError:
+                    break
+                finally:
+                    planning_ms += (time.perf_counter() - tq) * 1e3
+                why.update(_skip_reasons(seq_k, map_k))
+                continue
             tally[w.gid] = tally.get(w.gid, 0) + 1
             shifted = _windows(seq_k, map_k, body_index, t_off)[:1]
             pieces.append(_execute(engine, seq_k, shifted, cfg, t_off, w.t_end))
@@ -326,7 +338,8 @@ def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None,
             tq = time.perf_counter()
             try:
                 seq_k = plan_sequence(robot, res_k, cell, q_start=q_cur, config=cfg.sequence,
-                                      depth=scene_k.depth_m, plan_config=plan_config, crate=crate)
+                                      depth=scene_k.depth_m, plan_config=plan_config, crate=crate,
+                                      no_push=no_push)
             except SpMotionError as exc:
                 for gid in set(map_k.values()):
                     why[gid] = f"sequence planning failed: {type(exc).__name__}: {exc}"
