@@ -190,3 +190,23 @@ def test_push_config_is_validated():
         PushConfig.from_dict({"min_distance": -0.01})
     with pytest.raises(InputError):
         PushConfig.from_dict({"distance": 0.04})  # unknown key
+
+
+def test_a_sequence_with_a_push_is_written_and_read_back(alone, tmp_path):
+    from sp_motion.sequence_io import read_sequence_json
+
+    det, ob = alone
+    _, sp = _plan(det, [ob, _neighbour(ob, 0.006)])
+    assert sp.picks[0].push is not None
+    path = sp.to_json(tmp_path / "s.json")
+    back = read_sequence_json(path)
+    names = [s.name for s in back.segments]
+    assert names[-4:] == [*PUSH_SEGMENTS, "home"]
+    assert {s.pick for s in back.segments if s.name in PUSH_SEGMENTS} == {0}
+    assert back.picks[0].status == "skipped" and "pushed" in back.picks[0].reason
+    assert [e.action for e in back.gripper][-1] == "open"
+    # the meshcat replay draws it (the push is part of the trajectory; nothing is carried)
+    from sp_motion.viz.viewer import export_sequence_html
+
+    html = export_sequence_html(sp, path=tmp_path / "s.html")
+    assert (tmp_path / "s.html").stat().st_size > 10_000 and html is not None
