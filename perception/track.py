@@ -36,10 +36,7 @@ class Unchanged:
 
 def full_mask(det, shape: tuple[int, int]) -> np.ndarray:
     """A detection's filled mask as a (H, W) bool image."""
-    x, y, w, h = det.instance.bbox
-    m = np.zeros(shape, dtype=bool)
-    m[y:y + h, x:x + w] = det.instance.roi_mask.astype(bool)
-    return m
+    return det.instance.full_mask(shape)
 
 
 def unchanged(det, depth_then: np.ndarray, depth_now: np.ndarray, rule: Unchanged | None = None) -> bool:
