@@ -41,10 +41,11 @@ PUSH_SEGMENTS = ("push_approach", "push", "push_retreat")
 class PushConfig(ConfigModel):
     """Parameters of a singulation push (see the module docstring).
 
-    ``gap`` (m): the push moves the tuber until its body and the neighbour's are this far apart
-    (room for a finger and its opening margin), by at least ``min_distance`` and at most
-    ``max_distance`` (m). ``touch_gap`` (m): a tuber whose nearest neighbour's body is closer
-    than this is one a push can free (farther apart, what blocks its pick is something else).
+    ``gap`` (m): the push moves the tuber until its body and the neighbour's would be this far
+    apart (room for a finger and its opening margin; more than ``min_distance`` only for bodies
+    that overlap), by at least ``min_distance`` and at most ``max_distance`` (m).
+    ``touch_gap`` (m): a tuber whose nearest neighbour's body is closer than this is one a push
+    can free (farther apart, what blocks its pick is something else).
     ``clearance`` (m): the fingertip's gap to the tuber's body before the push. The push is made
     where along the tuber the fingertip gets lowest (the middle first among equals; off the
     middle the tuber also turns away from the neighbour). ``max_height`` (fraction of the
@@ -103,8 +104,8 @@ class PushPlan:
 
 
 def body_distance(a, b) -> tuple[float, np.ndarray, np.ndarray]:
-    """Distance (m) between two obstacles' bodies (:class:`perception.obstacles.Obstacle`) and
-    their nearest points (world)."""
+    """Distance (m; negative when they overlap) between two obstacles' bodies
+    (:class:`perception.obstacles.Obstacle`) and their nearest (witness) points (world)."""
     import coal
 
     ga, Ma = a.geometry()
@@ -115,17 +116,32 @@ def body_distance(a, b) -> tuple[float, np.ndarray, np.ndarray]:
     return float(d), np.asarray(res.getNearestPoint1()).copy(), np.asarray(res.getNearestPoint2()).copy()
 
 
+def axis_points(target, neighbour) -> tuple[np.ndarray, np.ndarray]:
+    """The nearest points (world) of the capsule ``target``'s axis segment and the neighbour's
+    (its axis segment, or a hull's centroid). Not the bodies' nearest points: two touching
+    tubers' padded bodies overlap, and for overlapping bodies those lie on the wrong sides."""
+    import dataclasses
+
+    thin = dataclasses.replace(target, radius=1e-6)
+    if neighbour.shape == "capsule":
+        _, p_t, p_n = body_distance(thin, dataclasses.replace(neighbour, radius=1e-6))
+        return p_t, p_n
+    c = np.asarray(neighbour.points, dtype=float).mean(axis=0)
+    s = float(np.clip((c - target.centre) @ target.axis, -target.length / 2, target.length / 2))
+    return target.centre + s * target.axis, c
+
+
 def push_direction(target, p_target: np.ndarray, p_neighbour: np.ndarray) -> np.ndarray | None:
-    """The horizontal unit vector across ``target``'s axis pointing away from the neighbour
-    (whose nearest points to each other are ``p_target`` / ``p_neighbour``); None when the axis
-    is (nearly) vertical."""
+    """The horizontal unit vector across ``target``'s axis pointing away from the neighbour,
+    given the nearest points of the two axes (:func:`axis_points`); None when the axis is
+    (nearly) vertical."""
     a = np.array([target.axis[0], target.axis[1], 0.0])
     if np.linalg.norm(a) < 1e-6:
         return None
     a /= np.linalg.norm(a)
     n = np.array([-a[1], a[0], 0.0])
     away = np.asarray(p_target) - np.asarray(p_neighbour)
-    if abs(float(n @ away)) < 1e-9:  # touching exactly on the axis line: from the centres
+    if abs(float(n @ away)) < 1e-9:  # the axes cross: from the centres
         away = target.centre - np.asarray(p_neighbour)
     return n if float(n @ away) >= 0 else -n
 

@@ -40,7 +40,16 @@ from .errors import InputError, PlanningError, SpMotionError
 from .grasp import Grasp
 from .ik import validate_start
 from .plan import VALIDATION_DT, PickPlan, PickPlanner, PlanConfig, time_polyline
-from .push import PUSH_SEGMENTS, PushConfig, PushPlan, axis_point, body_distance, push_direction, push_rotation
+from .push import (
+    PUSH_SEGMENTS,
+    PushConfig,
+    PushPlan,
+    axis_point,
+    axis_points,
+    body_distance,
+    push_direction,
+    push_rotation,
+)
 from .robot import Robot, load_robot
 from .trajectory import GripperEvent, Segment, TimedPath, Trajectory, hold
 from .transfer import TransferConfig, plan_transfer
@@ -819,6 +828,11 @@ class SequencePlanner:
             events.append(GripperEvent(t0, "open", float(self.robot.gripper.max_opening)))
             rec.push = push
             rec.reason += f"; pushed {push.distance * 100:.0f} cm away from tuber {push.neighbour}: look again"
+            # what is planned after it (the way home) keeps off the tuber where the push leaves it
+            # too (where it was stays an obstacle: how far it rolls is not known)
+            geom, M = tubers[rec.tuber].geometry()
+            self.checker.add_object(f"pushed:{rec.tuber}", geom, pin.SE3(np.eye(3), push.distance * push.direction) * M,
+                                    margin=self.config.obstacle_margin)
             return q_end
         return q_now
 
@@ -847,14 +861,14 @@ class SequencePlanner:
         target = tubers[i]
         if target.shape != "capsule":
             raise PlanningError("only a tuber fitted with a capsule is pushed")
-        near = [(body_distance(target, o), j) for j, o in tubers.items()
-                if j != i and _tuber_name(j) in self.checker.objects]
-        if not near:
+        others = [(body_distance(target, o), j) for j, o in tubers.items()
+                  if j != i and _tuber_name(j) in self.checker.objects]
+        if not others:
             raise PlanningError("no other tuber on the bed")
-        (gap, p_t, p_n), j = min(near, key=lambda x: x[0][0])
+        (gap, _, _), j = min(others, key=lambda x: x[0][0])
         if gap > pc.touch_gap:
             raise PlanningError(f"the nearest tuber ({j}) is {gap * 1e3:.0f} mm away: not what blocks the pick")
-        d = push_direction(target, p_t, p_n)
+        d = push_direction(target, *axis_points(target, tubers[j]))
         if d is None:
             raise PlanningError("the tuber's axis is vertical")
         R = push_rotation(target, d)
@@ -892,7 +906,7 @@ class SequencePlanner:
         last: PlanningError | None = None
         for distance in [want, *np.arange(np.floor(want * 100 - 1e-6) / 100, pc.min_distance - 1e-9, -0.01)]:
             try:
-                self._check_sweep(i, target, pin.SE3(np.eye(3), distance * d), j, distance)
+                self._check_sweep(i, target, d, distance, j, tubers[j], gap)
                 if det.grasp is not None and \
                         not self.cell.pick_region.contains((det.grasp.point + distance * d)[:2]):
                     raise PlanningError(f"pushed {distance * 100:.0f} cm, it would leave the pick region")
@@ -903,13 +917,21 @@ class SequencePlanner:
             assert last is not None
             raise last
         distance = float(distance)
-        T1 = pin.SE3(R, T0.translation + (distance + pc.clearance + 0.005) * d)  # +5 mm: the body is padded
+        from perception.obstacles import EDGE_PAD_M, POINT_TOLERANCE_M
+
+        # the fingertip first crosses the clearance and the body's padding to meet the tuber itself
+        T1 = pin.SE3(R, T0.translation + (distance + pc.clearance + EDGE_PAD_M + POINT_TOLERANCE_M) * d)
         up = np.array([0.0, 0.0, pc.approach])
         T_pre, T_post = pin.SE3(R, T0.translation + up), pin.SE3(R, T1.translation + up)
         name = _tuber_name(i)
         q_pre = self.picker.ik.solve_many(T_pre, [q_now, self.q_home], posture=q_now, what="push pre-pose").q
         self._transfers = {}
         pieces = [("transfer", p) for p in self._timed_transfer(q_now, q_pre, "transfer")]
+        # the fingers open all the way from the start of the transfer (the model's are open): wait
+        # above the tuber for what the transfer leaves of the time they take from closed
+        wait = self.robot.gripper.close_duration(self.robot.gripper.max_opening) - _duration(pieces)
+        if wait > 0:
+            pieces.append(("transfer", hold(q_pre, wait)))
         down = self._line(q_pre, T_pre, T0, "push_approach")
         geom, M = target.geometry()
         try:  # the fingers may touch the pushed tuber from the push on (it has moved from there on)
@@ -923,25 +945,30 @@ class SequencePlanner:
                         height_above_axis=float(above))
         return plan, pieces, back.q_end
 
-    def _check_sweep(self, i: int, target, moved: pin.SE3, neighbour: int, distance: float) -> None:
-        """The pushed body, moved by ``moved`` (world, away from ``neighbour``), keeps
-        ``sweep_clearance`` from every other body."""
+    def _check_sweep(self, i: int, target, d: np.ndarray, distance: float, j: int, neighbour, gap: float) -> None:
+        """The pushed body, moved along ``d`` (world) in steps of half the ``sweep_clearance`` up
+        to ``distance`` (m), keeps ``sweep_clearance`` from every other body (so nothing lies
+        unseen between two steps) and never comes nearer to the ``neighbour`` (tuber ``j``, its
+        bodies ``gap`` m apart) than it was."""
         import coal
 
         clear = self.config.push.sweep_clearance
-        geom, M = target.geometry()
-        M = moved * M
-        tf = coal.Transform3s(M.rotation, M.translation)
+        geom, M0 = target.geometry()
+        g_n, M_n = neighbour.geometry()
         gos = self.checker.geom_model.geometryObjects
         req = coal.DistanceRequest()
-        for name in self.checker.objects:
-            if name in ("ground", "soil_floor", _tuber_name(i), _tuber_name(neighbour)):
-                continue
-            for g in self.checker._objects[name][0]:
-                Mg = gos[g].placement
-                res = coal.DistanceResult()
-                dist = coal.distance(geom, tf, gos[g].geometry, coal.Transform3s(Mg.rotation, Mg.translation), req, res)
-                if dist < clear:
+        others = [(name, gos[g].geometry, gos[g].placement) for name in self.checker.objects
+                  if name not in ("ground", "soil_floor", _tuber_name(i), _tuber_name(j))
+                  for g in self.checker._objects[name][0]]
+        others.append((_tuber_name(j), g_n, M_n))
+        n = max(1, int(np.ceil(distance / (0.5 * clear)))) if clear > 0 else 1
+        for s in np.linspace(distance / n, distance, n):
+            M = pin.SE3(np.eye(3), s * d) * M0
+            tf = coal.Transform3s(M.rotation, M.translation)
+            for name, g, Mg in others:
+                dist = coal.distance(geom, tf, g, coal.Transform3s(Mg.rotation, Mg.translation), req,
+                                     coal.DistanceResult())
+                if dist < (gap - 1e-4 if name == _tuber_name(j) else clear):
                     raise PlanningError(f"pushed {distance * 100:.0f} cm it would come "
                                         f"within {max(dist, 0.0) * 1e3:.0f} mm of {name}")
 

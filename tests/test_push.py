@@ -17,7 +17,7 @@ from perception.detect import DetectionResult  # noqa: F401 (the fixture's detec
 from perception.obstacles import Obstacle, scene_obstacles
 from perception.scenes.io import DEMO_SCENE, load_scene
 from sp_motion.errors import InputError
-from sp_motion.push import PUSH_SEGMENTS, PushConfig, push_direction, push_rotation
+from sp_motion.push import PUSH_SEGMENTS, PushConfig, axis_points, push_direction, push_rotation
 from sp_motion.sequence import SequenceConfig, SequencePlanner
 
 
@@ -44,12 +44,14 @@ def _side(ob: Obstacle) -> np.ndarray:
     return np.array([-a[1], a[0], 0.0])
 
 
-def _neighbour(ob: Obstacle, gap: float, scale: float = 0.6) -> Obstacle:
+def _neighbour(ob: Obstacle, gap: float, scale: float = 0.6, on_soil: bool = True) -> Obstacle:
     """A thinner tuber lying on the soil beside ``ob`` along its whole length, ``gap`` m between
-    the two bodies: no finger fits between them for a pick, a fingertip does above its top."""
+    the two bodies across (the nearest when not ``on_soil``: then level with ``ob``'s axis): no
+    finger fits between them for a pick, a fingertip does above its top."""
     r = scale * ob.radius
     c = ob.centre + _side(ob) * (ob.radius + r + gap)
-    c[2] = r
+    if on_soil:
+        c[2] = r
     return Obstacle("tuber_1", "tuber", "capsule", centre=c, axis=ob.axis, length=ob.length + 0.04, radius=r,
                     detection_index=1)
 
@@ -142,8 +144,54 @@ def test_a_tuber_against_another_is_pushed_away_from_it_and_nothing_else_is_touc
     assert min(_min_distance(robot, qk, nb) for qk in Q) >= 0.0
     before = ts < seg["push"].t_start
     assert min(_min_distance(robot, qk, ob) for qk in Q[before]) >= 0.0
-    # ... and the tuber's body, pushed, keeps clear of the neighbour
-    assert sp.validation is not None
+    # the tuber's body, pushed, ends farther from the neighbour than it was (coal on the bodies)
+    moved = dataclasses.replace(ob, centre=ob.centre + push.distance * push.direction)
+    assert _gap(moved, nb) > _gap(ob, nb) + 0.5 * push.distance
+    # the way home keeps off the tuber where the push left it (1 kHz)
+    home = [sg for sg in sp.trajectory.segments if sg.name == "home"]
+    assert home
+    Qh = sp.trajectory.sample(np.arange(home[0].t_start, home[0].t_end, 1e-3))[0]
+    assert min(_min_distance(robot, qk, moved) for qk in Qh) >= 0.0
+
+
+def _gap(a: Obstacle, b: Obstacle) -> float:
+    (ga, Ma), (gb, Mb) = a.geometry(), b.geometry()
+    return coal.distance(ga, coal.Transform3s(Ma.rotation, Ma.translation), gb,
+                         coal.Transform3s(Mb.rotation, Mb.translation), coal.DistanceRequest(), coal.DistanceResult())
+
+
+@pytest.mark.parametrize("gap", [-0.012, -0.004, 0.0, 0.006, 0.015])
+def test_the_direction_is_away_from_the_neighbour_also_when_the_bodies_overlap(alone, gap):
+    """Padded bodies of touching tubers overlap; their witness points then lie on the wrong sides."""
+    _, ob = alone
+    nb = _neighbour(ob, gap, scale=1.0, on_soil=False)
+    assert _gap(ob, nb) == pytest.approx(gap, abs=1e-3)
+    d = push_direction(ob, *axis_points(ob, nb))
+    assert d @ (ob.centre - nb.centre) > 0
+    hull = Obstacle("stone", "stone", "hull", points=nb.centre + 0.01 * np.array(
+        [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1.0]]))
+    assert push_direction(ob, *axis_points(ob, hull)) @ (ob.centre - nb.centre) > 0
+
+
+def test_a_tuber_named_in_no_push_is_not_pushed(alone):
+    det, ob = alone
+    planner = SequencePlanner("fr3", "fr3_bed", SequenceConfig(retry_skipped=False, push=PushConfig()))
+    sp = planner.plan([det, _neighbour_detection(det)], obstacles=[ob, _neighbour(ob, 0.006)],
+                      no_push=[det.grasp.point])
+    assert sp.picks[0].status == "skipped" and sp.picks[0].push is None
+
+
+def test_the_trial_may_touch_the_pushed_tuber_from_the_push_line_on(alone):
+    from sp_motion.sim.trial import _windows
+
+    det, ob = alone
+    _, sp = _plan(det, [ob, _neighbour(ob, 0.006)])
+    (w,) = _windows(sp, {0: 7}, {7: 3})
+    seg = {s.name: s for s in sp.picks[0].segments}
+    assert w.kind == "push" and w.gid == 7 and w.k == 3
+    assert w.t_start == pytest.approx(sp.picks[0].push.t_start)
+    assert w.t_touch == pytest.approx(seg["push"].t_start) and w.t_touch > w.t_start
+    assert w.t_end == pytest.approx(seg["push_retreat"].t_end)
 
 
 def test_without_the_push_config_there_is_no_push(alone):

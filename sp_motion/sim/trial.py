@@ -374,7 +374,8 @@ class _Window:
     t_lift_start: float
     t_lift: float
     t_release: float
-    kind: str = "pick"
+    kind: Literal["pick", "push"] = "pick"
+    t_touch: float | None = None  # from when its tuber may be touched (None: t_start)
 
 
 def _windows(seq, det_to_gt, body_index, t_off: float = 0.0) -> list[_Window]:
@@ -388,8 +389,9 @@ def _windows(seq, det_to_gt, body_index, t_off: float = 0.0) -> list[_Window]:
         if rec.status != "picked":
             if rec.push is not None:
                 p = rec.push
+                touch = next(sg.t_start for sg in p.segments if sg.name == "push")
                 out.append(_Window(rec, gid, body_index.get(gid, -1), p.t_start + t_off, p.t_end + t_off,
-                                   math.inf, math.inf, math.inf, -math.inf, kind="push"))
+                                   math.inf, math.inf, math.inf, -math.inf, kind="push", t_touch=touch + t_off))
             continue
         seg = {s.name: s for s in rec.segments}
         t_close = next((e.t for e in closes if rec.t_start - 1e-9 <= e.t <= rec.t_end + 1e-9), seg["grasp"].t_start)
@@ -404,8 +406,9 @@ def _execute(engine, seq, windows, cfg, t_off: float, t_end: float | None):
     """Run ``seq`` (up to its time ``t_end``; None: all, then a short hold) from plan time 0 at
     absolute time ``t_off``. The fingers may touch a window's tuber during its pick, and the tuber
     carried from 0.3 s into its lift to its release is checked against everything else."""
-    def allowed(t):  # the issue: "fingers may touch the target tuber only" (its whole pick)
-        return next((w.k for w in windows if w.t_start - 1e-9 <= t <= w.t_end + 1e-9), -1)
+    def allowed(t):  # the issue: "fingers may touch the target tuber only" (its whole pick; a push's from its line on)
+        return next((w.k for w in windows
+                     if (w.t_start if w.t_touch is None else w.t_touch) - 1e-9 <= t <= w.t_end + 1e-9), -1)
 
     def carried(t):
         return next((w.k for w in windows if w.t_lift_start + 0.3 <= t <= w.t_release), -1)
