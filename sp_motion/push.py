@@ -47,15 +47,18 @@ class PushConfig(ConfigModel):
     ``touch_gap`` (m): a tuber whose nearest neighbour's body is closer than this is one a push
     can free (farther apart, what blocks its pick is something else).
     ``clearance`` (m): the fingertip's gap to the tuber's body before the push. The push is made
-    where along the tuber the fingertip gets lowest (the middle first among equals; off the
-    middle the tuber also turns away from the neighbour). ``max_height`` (fraction of the
+    where along the middle half of the tuber the fingertip gets lowest (the middle first among
+    equals). ``max_height`` (fraction of the
     body's radius): the fingertip's lowest point at most this far above the body's axis.
     ``min_depth`` (fraction of the tuber's seen half width): the fingertip's lowest point at
     least this far below the highest point seen of the tuber within ``pad`` (m) of the push
     along its axis (its depth points), so that the finger meets the tuber itself and not only
     its padded body: in the physics trials a fingertip 1-6 mm below the seen top moved nothing,
     18 mm below it the tuber rolled 2 cm.
-    ``height_step`` (m): resolution of the search for the lowest fingertip height.
+    ``min_rise`` (fraction of the tuber's seen height above the soil): the fingertip's lowest
+    point at least this high, above the tuber's widest part: in the physics trials a fingertip
+    low on a tuber's flank lifts it rather than rolls it. ``height_step`` (m): resolution of the search for the lowest
+    fingertip height.
     ``approach`` (m): the straight line down starts this far above the push height.
     ``sweep_clearance`` (m): the pushed body's clearance from every other body where it ends;
     where the full distance would bring it closer, the longest push (in 1 cm steps down to
@@ -74,6 +77,7 @@ class PushConfig(ConfigModel):
     approach: Positive = 0.08
     sweep_clearance: NonNegative = 0.01
     min_depth: NonNegative = 0.35
+    min_rise: NonNegative = 0.55
     pad: Positive = 0.02
 
 
@@ -94,13 +98,6 @@ class PushPlan:
     t_start: float = 0.0
     t_end: float = 0.0
     segments: list[Segment] = field(default_factory=list)
-
-    def to_dict(self) -> dict:
-        return {"neighbour": int(self.neighbour), "direction": [round(float(v), 6) for v in self.direction],
-                "distance": round(float(self.distance), 6),
-                "start": [round(float(v), 6) for v in self.start.translation],
-                "end": [round(float(v), 6) for v in self.end.translation],
-                "height_above_axis": round(float(self.height_above_axis), 6)}
 
 
 def body_distance(a, b) -> tuple[float, np.ndarray, np.ndarray]:

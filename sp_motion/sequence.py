@@ -878,26 +878,27 @@ class SequencePlanner:
         half_width = 0.5 * float(det.width_m) if getattr(det, "width_m", None) else r
         best = None
         half = 0.5 * float(target.length)
-        # the middle first: a push there rolls it without turning it; towards the ends the
-        # bodies' round caps may leave a deeper V
-        for u in sorted(np.linspace(-1.0, 1.0, 9) * (half + 0.5 * r), key=abs):
+        # along its middle half, the middle first: a push there rolls it without turning it (in
+        # the physics trials a fingertip at a tapered end slid under the tip and flipped it up)
+        ground = float(self.cell.ground_z)
+        for u in sorted(np.linspace(-0.5, 0.5, 5) * half, key=abs):
             p = axis_point(target, u)
             top = math.inf  # the highest point seen of the tuber about here
             if seen is not None:
                 near = seen[np.abs((seen - target.centre) @ target.axis - u) <= pc.pad]
                 top = float(np.max(near[:, 2])) if len(near) else -math.inf
-            k = 0
-            while best is None or k * pc.height_step < best[0]:
-                above = k * pc.height_step  # the fingertip's lowest point above the axis
-                k += 1
-                if above > pc.max_height * r or p[2] + above > top - pc.min_depth * half_width:
-                    break
+            # the fingertip's lowest point (world z): above the tuber's widest part, below its top
+            z = p[2] if not math.isfinite(top) else max(p[2], ground + pc.min_rise * (top - ground))
+            z_max = min(p[2] + pc.max_height * r, top - pc.min_depth * half_width)
+            while z <= z_max + 1e-12 and (best is None or z - p[2] < best[0] - 1e-12):
+                above = z - p[2]  # compared across the places along it: lowest on the body wins
                 w = math.sqrt(max(r * r - above * above, 0.0))  # the body's half width there
                 s = inner - w - pc.clearance  # the inner fingertip just off the body
-                T = pin.SE3(R, np.array([p[0], p[1], p[2] + above + depth]) + s * d)
+                T = pin.SE3(R, np.array([p[0], p[1], z + depth]) + s * d)
                 if not self.checker.tcp_contacts(T, slack=-0.001):  # 1 mm more: the IK's tolerance
                     best = (above, T)
                     break
+                z += pc.height_step
         if best is None:
             raise PlanningError(f"no room for a fingertip between it and tuber {j} low enough to "
                                 f"meet it ({pc.min_depth:g} of its half width below its top)")

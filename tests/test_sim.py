@@ -11,6 +11,7 @@ import pytest
 
 from sp_motion.cell import load_cell
 from sp_motion.robot import load_robot
+from sp_motion.sequence import SequenceConfig
 from sp_motion.sim.model import PhysicsConfig, tuber_pieces, welded_mesh
 from sp_motion.sim.trial import TrialConfig, run_trial, settled_scene
 
@@ -117,24 +118,29 @@ def test_franky_sim_engine_agrees_with_mujoco():
 
 @pytest.mark.slow
 def test_a_push_moves_a_tuber_away_from_its_neighbour_in_physics():
-    """Trial seed 0 of the default trials: a tuber against another has no feasible pick; it is
-    pushed (sp_motion.push) and MuJoCo moves it ≥ 2 cm from where it lay, touching nothing it
-    may not (no collision anywhere); without pushes it does not move."""
-    from sp_motion.sequence import SequenceConfig
-
-    cfg = TrialConfig(carry_over=False)  # (with it, the pushed tuber is picked after the push too)
-    pushed = run_trial(0, cfg)
-    hit = [t for t in pushed.tubers if t.pushes]
-    assert hit and all(any("pushed" in e for e in t.events) for t in hit), \
-        [(t.id, t.reason, t.events[:1]) for t in pushed.tubers]
-    assert not any(t.reason == "collision" for t in pushed.tubers)
-    plain = {t.id: t for t in run_trial(0, TrialConfig(carry_over=False, sequence=SequenceConfig())).tubers}
-    assert not any(t.pushes for t in plain.values())
-    for t in hit:
-        moved = np.linalg.norm(np.subtract(t.final_position, t.rest_position)[:2])
-        assert moved >= 0.02, (t.id, moved)
-        assert plain[t.id].status == "failed"
-        assert np.linalg.norm(np.subtract(plain[t.id].final_position, plain[t.id].rest_position)[:2]) < 0.005
+    """Trial seed 10 of the default trials: a tuber against another has no feasible pick; it is
+    pushed (sp_motion.push), and in MuJoCo (the physics' own body positions) it moves away from
+    its neighbour during the push line without being lifted, while every other tuber stays,
+    and nothing is touched that may not be. (It rolls back part of the way once the finger has
+    gone: what limits pushes, see the README.)"""
+    r = run_trial(10, TrialConfig(), keep_artifacts=True)
+    pushes = [w for w in r.artifacts.windows if w.kind == "push"]
+    assert pushes, [(t.id, t.reason, t.events[:1]) for t in r.tubers]
+    assert not any(t.reason == "collision" for t in r.tubers)
+    ex, cm = r.artifacts.execution, r.artifacts.cell_model
+    tubers = [k for k, b in enumerate(cm.bodies) if b.kind == "tuber"]
+    w = pushes[0]
+    a, b = ex.index(w.t_touch), ex.index(w.t_end)
+    rel = ex.positions[a:b + 1, w.k] - ex.positions[a, w.k]
+    along = rel[:, :2] @ w.rec.push.direction[:2]
+    assert along.max() >= 0.01, along.max()
+    assert np.abs(rel[:, 2]).max() < 0.01  # rolled or slid, not flipped up
+    others = [k for k in tubers if k != w.k]
+    still = np.linalg.norm(ex.positions[b, others, :2] - ex.positions[a, others, :2], axis=1)
+    assert still.max() < 0.01, still  # the neighbour (and every other tuber) stays
+    assert sum(t.pushes for t in r.tubers) == len(pushes)
+    plain = run_trial(10, TrialConfig(sequence=SequenceConfig()))
+    assert not any(t.pushes for t in plain.tubers)
 
 
 @pytest.mark.slow

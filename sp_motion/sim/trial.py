@@ -27,7 +27,8 @@ tuber), executed like a pick — the fingers may touch the pushed tuber only, an
 above ``contact_force`` makes it a ``collision`` — and the camera looks again
 (``TuberOutcome.pushes`` counts them). An earlier detection that the new look does not cover,
 where the depth has not changed, is planned again (``carry_over``;
-:func:`perception.track.carry_over`).
+:func:`perception.track.carry_over`). The ``franky-sim`` engine runs the first plan whole (a
+push at its end included, not counted in ``pushes``).
 
 A tuber counts as *visible* when the camera sees at least ``visible_fraction`` of it (the
 generator's ground truth); rates are over visible tubers.
@@ -104,8 +105,8 @@ class TrialConfig(ConfigModel):
     physics: PhysicsConfig = Field(default_factory=PhysicsConfig)
     policy: GraspPolicy = Field(default_factory=GraspPolicy)
     # Trials push a tuber lying against another away from it when nothing else can be picked, then
-    # look again (sp_motion.push): on trial seeds 0-39 (191 visible tubers) 75.9 % picked against
-    # 73.8 % without, no push collided.
+    # look again (sp_motion.push): on trial seeds 0-39 (191 visible tubers, with carry_over) 79.1 %
+    # picked against 77.5 % without; no push collided.
     sequence: SequenceConfig = Field(default_factory=lambda: SequenceConfig(push=PushConfig()))
     # perception.detect's grasp pixel method
     detect_method: Literal["centroid", "nearest-contour", "auto", "thickest", "centroid-thickest"] = "centroid"
@@ -169,6 +170,7 @@ class TrialArtifacts:
     execution: Any
     cell_model: Any
     det_to_gt: dict[int, int]
+    windows: list = field(default_factory=list)  # the executed picks and pushes (_Window), absolute times
 
 
 def scene_config(cfg: TrialConfig, cell):
@@ -296,7 +298,9 @@ def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None,
                     seq_k = plan_sequence(robot, res_k, cell, q_start=q_cur, config=cfg.sequence,
                                           depth=scene_k.depth_m, plan_config=plan_config, crate=crate,
                                           no_push=no_push)
-                except SpMotionError:
+                except SpMotionError as exc:
+                    for gid in set(map_k.values()):
+                        why[gid] = f"sequence planning failed: {type(exc).__name__}: {exc}"
                     break
                 finally:
                     planning_ms += (time.perf_counter() - tq) * 1e3
@@ -357,7 +361,7 @@ def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None,
                          why=why)
     res = TrialResult(int(seed), cfg.engine, outcomes, cycle, planning_ms, timing)
     if keep_artifacts:
-        res.artifacts = TrialArtifacts(layout, scene, result, seq, ex, cm, det_to_gt)
+        res.artifacts = TrialArtifacts(layout, scene, result, seq, ex, cm, det_to_gt, windows)
     return res
 
 
