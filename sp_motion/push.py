@@ -27,9 +27,11 @@ physics trials do). Frames: the robot base (world), metres.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Annotated
 
 import numpy as np
 import pinocchio as pin
+from pydantic import Field
 
 from .config import ConfigModel, NonNegative, Positive
 from .trajectory import Segment
@@ -47,8 +49,9 @@ class PushConfig(ConfigModel):
     ``touch_gap`` (m): a tuber whose nearest neighbour's body is closer than this is one a push
     can free (farther apart, what blocks its pick is something else).
     ``clearance`` (m): the fingertip's gap to the tuber's body before the push. The push is made
-    where along the middle half of the tuber the fingertip gets lowest (the middle first among
-    equals). ``max_height`` (fraction of the
+    where the fingertip gets lowest within ``span`` of the tuber's middle (a fraction of its
+    half length plus half its radius: 1 reaches into the body's round caps; the middle first
+    among equals). ``max_height`` (fraction of the
     body's radius): the fingertip's lowest point at most this far above the body's axis.
     ``min_depth`` (fraction of the tuber's seen half width): the fingertip's lowest point at
     least this far below the highest point seen of the tuber within ``pad`` (m) of the push
@@ -56,9 +59,12 @@ class PushConfig(ConfigModel):
     its padded body: in the physics trials a fingertip 1-6 mm below the seen top moved nothing,
     18 mm below it the tuber rolled 2 cm.
     ``min_rise`` (fraction of the tuber's seen height above the soil): the fingertip's lowest
-    point at least this high, above the tuber's widest part: in the physics trials a fingertip
-    low on a tuber's flank lifts it rather than rolls it. ``height_step`` (m): resolution of the search for the lowest
-    fingertip height.
+    point at least this high. Measured in the physics trials: a fingertip low on a flat
+    tuber's flank, or at a tapered end, can slide under it and flip it up (seed 18: 47 mm),
+    but keeping it above 0.55 of the height and within the middle half (``span`` 0.5) left
+    almost no push possible (tuning seeds 0-119: 388 picked of 541 against 393 with the
+    defaults); a pushed flat tuber also rolls part of the way back once the finger has gone.
+    ``height_step`` (m): resolution of the search for the lowest fingertip height.
     ``approach`` (m): the straight line down starts this far above the push height.
     ``sweep_clearance`` (m): the pushed body's clearance from every other body where it ends;
     where the full distance would bring it closer, the longest push (in 1 cm steps down to
@@ -77,7 +83,8 @@ class PushConfig(ConfigModel):
     approach: Positive = 0.08
     sweep_clearance: NonNegative = 0.01
     min_depth: NonNegative = 0.35
-    min_rise: NonNegative = 0.55
+    min_rise: NonNegative = 0.0
+    span: Annotated[float, Field(ge=0.0, le=1.0)] = 1.0
     pad: Positive = 0.02
 
 

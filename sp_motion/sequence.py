@@ -878,10 +878,10 @@ class SequencePlanner:
         half_width = 0.5 * float(det.width_m) if getattr(det, "width_m", None) else r
         best = None
         half = 0.5 * float(target.length)
-        # along its middle half, the middle first: a push there rolls it without turning it (in
-        # the physics trials a fingertip at a tapered end slid under the tip and flipped it up)
+        # the middle first: a push there rolls it without turning it; towards the ends (``span``)
+        # the bodies' round caps may leave a deeper V
         ground = float(self.cell.ground_z)
-        for u in sorted(np.linspace(-0.5, 0.5, 5) * half, key=abs):
+        for u in sorted(np.linspace(-pc.span, pc.span, 9) * (half + 0.5 * r), key=abs):
             p = axis_point(target, u)
             top = math.inf  # the highest point seen of the tuber about here
             if seen is not None:
