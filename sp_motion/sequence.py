@@ -887,7 +887,8 @@ class SequencePlanner:
             if seen is not None:
                 near = seen[np.abs((seen - target.centre) @ target.axis - u) <= pc.pad]
                 top = float(np.max(near[:, 2])) if len(near) else -math.inf
-            # the fingertip's lowest point (world z): above the tuber's widest part, below its top
+            # the fingertip's lowest point (world z): from the body's axis (and min_rise of the
+            # tuber's seen height) up to min_depth below its seen top
             z = p[2] if not math.isfinite(top) else max(p[2], ground + pc.min_rise * (top - ground))
             z_max = min(p[2] + pc.max_height * r, top - pc.min_depth * half_width)
             while z <= z_max + 1e-12 and (best is None or z - p[2] < best[0] - 1e-12):
