@@ -34,18 +34,13 @@ class Unchanged:
     erode_px: int = 2
 
 
-def full_mask(det, shape: tuple[int, int]) -> np.ndarray:
-    """A detection's filled mask as a (H, W) bool image."""
-    return det.instance.full_mask(shape)
-
-
 def unchanged(det, depth_then: np.ndarray, depth_now: np.ndarray, rule: Unchanged | None = None) -> bool:
     """Whether the depth inside ``det``'s mask is the same in both images (see :class:`Unchanged`)."""
     rule = rule or Unchanged()
     a, b = np.asarray(depth_then, dtype=float), np.asarray(depth_now, dtype=float)
     if a.shape != b.shape or a.ndim != 2:
         raise InputError(f"depth images must have the same (H, W) shape, got {a.shape} and {b.shape}")
-    m = full_mask(det, a.shape).astype(np.uint8)
+    m = det.instance.full_mask(a.shape).astype(np.uint8)
     if rule.erode_px > 0:
         m = cv2.erode(m, np.ones((2 * rule.erode_px + 1,) * 2, np.uint8))
     m = m.astype(bool)
@@ -71,12 +66,12 @@ def carry_over(earlier, result, depth_now: np.ndarray, *, max_overlap: float = 0
     otherwise be planned for at every look (trial seed 12: one at score 0.67; its tubers
     0.94-0.97, those cut by the image border half that)."""
     shape = np.asarray(depth_now).shape
-    new = [full_mask(d, shape) for d in result.detections]
+    new = [d.instance.full_mask(shape) for d in result.detections]
     out = []
     for det, depth_then in earlier:
         if float(getattr(det, "score", 1.0)) < min_score:
             continue
-        m = full_mask(det, shape)
+        m = det.instance.full_mask(shape)
         area = int(m.sum())
         if area == 0:
             continue

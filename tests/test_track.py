@@ -9,7 +9,7 @@ import pytest
 
 from perception.camera import Camera
 from perception.scenes.io import DEMO_SCENE, load_scene
-from perception.track import Unchanged, carry_over, full_mask, unchanged
+from perception.track import Unchanged, carry_over, unchanged
 from sp_motion.errors import InputError
 from sp_motion.pipeline import perceive
 
@@ -32,7 +32,7 @@ def _removed(depth, det):
     """The tuber taken away: the soil's depth (the median just outside its mask) inside its mask."""
     import cv2
 
-    m = full_mask(det, depth.shape)
+    m = det.instance.full_mask(depth.shape)
     ring = cv2.dilate(m.astype(np.uint8), np.ones((15, 15), np.uint8)).astype(bool) & ~m & (depth > 0)
     out = depth.copy()
     out[m] = np.median(depth[ring]) + 0.005  # the soil lies below the tuber's surface everywhere
@@ -47,7 +47,7 @@ def test_unchanged_sees_noise_as_no_change_and_a_removed_or_moved_tuber_as_chang
     shifted = np.roll(depth, 20, axis=1)  # the bed moved 20 px (~2 cm)
     assert not unchanged(det, depth, shifted)
     holes = depth.copy()
-    holes[full_mask(det, depth.shape)] = 0.0
+    holes[det.instance.full_mask(depth.shape)] = 0.0
     assert not unchanged(det, depth, holes)  # no depth: nothing is known
     with pytest.raises(InputError):
         unchanged(det, depth, depth[:-1])

@@ -285,6 +285,23 @@ def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None,
         # Closed loop: execute the first pick, look again, plan again from where the arm is.
         pieces, windows, t_off, attempts, pushes, crate, no_push = [], [], 0.0, {}, {}, [], []
         q_cur, seq_k, res_k, map_k, scene_k = seq.q_start, seq, result, det_to_gt, scene
+
+        def replan():
+            """Plan the bed as last seen from where the arm is (None: the whole sequence failed)."""
+            nonlocal planning_ms
+            tq = time.perf_counter()
+            try:
+                s = plan_sequence(robot, res_k, cell, q_start=q_cur, config=cfg.sequence, depth=scene_k.depth_m,
+                                  plan_config=plan_config, crate=crate, no_push=no_push)
+            except SpMotionError as exc:
+                for gid in set(map_k.values()):
+                    why[gid] = f"sequence planning failed: {type(exc).__name__}: {exc}"
+                return None
+            finally:
+                planning_ms += (time.perf_counter() - tq) * 1e3
+            why.update(_skip_reasons(s, map_k))
+            return s
+
         for _ in range(4 * len(cm.tubers()) + 1):
             w = next((w for w in _windows(seq_k, map_k, body_index)), None)
             if w is None:
@@ -293,18 +310,9 @@ def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None,
             if w.kind == "push" and tally.get(w.gid, 0) >= 2:
                 # pushed twice already: plan again without pushing it (another may be pushable)
                 no_push.append(w.rec.grasp.point)
-                tq = time.perf_counter()
-                try:
-                    seq_k = plan_sequence(robot, res_k, cell, q_start=q_cur, config=cfg.sequence,
-                                          depth=scene_k.depth_m, plan_config=plan_config, crate=crate,
-                                          no_push=no_push)
-                except SpMotionError as exc:
-                    for gid in set(map_k.values()):
-                        why[gid] = f"sequence planning failed: {type(exc).__name__}: {exc}"
+                seq_k = replan()
+                if seq_k is None:
                     break
-                finally:
-                    planning_ms += (time.perf_counter() - tq) * 1e3
-                why.update(_skip_reasons(seq_k, map_k))
                 continue
             tally[w.gid] = tally.get(w.gid, 0) + 1
             shifted = _windows(seq_k, map_k, body_index, t_off)[:1]
@@ -339,18 +347,9 @@ def run_trial(seed: int, config: TrialConfig | None = None, *, plan_config=None,
             res_k.detections = keep
             map_k = match_detections(res_k, scene_k.instance)
             cfg.policy.apply_to(res_k, float(cell.ground_z), scene_k.depth_m)
-            tq = time.perf_counter()
-            try:
-                seq_k = plan_sequence(robot, res_k, cell, q_start=q_cur, config=cfg.sequence,
-                                      depth=scene_k.depth_m, plan_config=plan_config, crate=crate,
-                                      no_push=no_push)
-            except SpMotionError as exc:
-                for gid in set(map_k.values()):
-                    why[gid] = f"sequence planning failed: {type(exc).__name__}: {exc}"
+            seq_k = replan()
+            if seq_k is None:
                 break
-            finally:
-                planning_ms += (time.perf_counter() - tq) * 1e3
-            why.update(_skip_reasons(seq_k, map_k))
         for gid in detected - set(map_k.values()):
             why.setdefault(gid, "seen in an earlier image, not detected in the last one")
         ex = _concat(pieces) if pieces else None
