@@ -13,6 +13,18 @@ A person clears such a pair by rolling one away with a finger; this module plans
             above its axis and rolls / slides it away (``push``)
   retreat   straight back up (``push_retreat``)
 
+Where the V leaves no room (two round tubers touching: a 15 mm fingertip fits only near their
+tops), the tuber is pushed **along** its own axis instead, from its end (``PushConfig.along``):
+
+  approach  closing axis along the tuber's axis, both fingers beyond its end, the front
+            finger's outer face just off the end's cap, its lowest point at the ground margin
+            or a fingertip's half height below the axis there, whichever is higher
+  push      a straight horizontal TCP line along the axis, far enough that the part of the tuber
+            that then sticks out past the neighbour's end carries a grasp point the planner's
+            slide offsets reach (:func:`along_distance`): the tuber slides lengthwise past its
+            neighbour, which neither finger comes near
+  retreat   straight back up
+
 The gripper may touch the pushed tuber during the push and the retreat only; the approach keeps
 the same clearance from it as from everything else. The tuber's body moved by ``distance`` must
 keep ``sweep_clearance`` from every other body (the other tubers, the clutter, the crate) and its
@@ -69,6 +81,10 @@ class PushConfig(ConfigModel):
     ``sweep_clearance`` (m): the pushed body's clearance from every other body where it ends;
     where the full distance would bring it closer, the longest push (in 1 cm steps down to
     ``min_distance``) that keeps it is made.
+    ``along``: where no push across is possible, push the tuber along its axis from one end
+    (see the module docstring), by :func:`along_distance` with ``along_clear`` (m: how far
+    past the neighbour's body end the grasp point must then lie; the fingertips are 17.6 mm
+    wide along the axis), at most ``along_max_distance`` (m).
     """
 
     what = "push config"
@@ -86,14 +102,18 @@ class PushConfig(ConfigModel):
     min_rise: NonNegative = 0.0
     span: Annotated[float, Field(ge=0.0, le=1.0)] = 1.0
     pad: Positive = 0.02
+    along: bool = True
+    along_clear: NonNegative = 0.025
+    along_max_distance: Positive = 0.12
 
 
 @dataclass(kw_only=True)
 class PushPlan:
-    """A planned push of tuber ``tuber`` (detection index) away from ``neighbour``: the horizontal
-    unit ``direction`` (world), the ``distance`` (m) the tuber is pushed, the TCP poses (world)
-    where the push starts and ends, the fingertip's lowest point above the tuber's axis (m), and
-    the times (s, in the sequence trajectory) it starts and ends, with its segments."""
+    """A planned push of tuber ``tuber`` (detection index) away from ``neighbour``: ``kind``
+    ("across" its axis, or "along" it), the horizontal unit ``direction`` (world), the
+    ``distance`` (m) the tuber is pushed, the TCP poses (world) where the push starts and ends,
+    the fingertip's lowest point above the tuber's axis (m; at its end for "along"), and the
+    times (s, in the sequence trajectory) it starts and ends, with its segments."""
 
     tuber: int
     neighbour: int
@@ -102,6 +122,7 @@ class PushPlan:
     start: pin.SE3
     end: pin.SE3
     height_above_axis: float
+    kind: str = "across"
     t_start: float = 0.0
     t_end: float = 0.0
     segments: list[Segment] = field(default_factory=list)
@@ -162,3 +183,29 @@ def push_rotation(target, direction: np.ndarray) -> np.ndarray:
 def axis_point(target, u: float) -> np.ndarray:
     """The point of the capsule ``target``'s axis ``u`` (m) from its centre along its axis."""
     return target.centre + float(u) * target.axis
+
+
+def horizontal_axis(target) -> np.ndarray | None:
+    """The unit horizontal direction (world) of the capsule ``target``'s axis; None when the
+    axis is (nearly) vertical."""
+    a = np.array([target.axis[0], target.axis[1], 0.0])
+    n = float(np.linalg.norm(a))
+    return a / n if n > 1e-6 else None
+
+
+def body_reach(body, origin: np.ndarray, direction: np.ndarray) -> float:
+    """How far (m) ``body`` (an obstacle: capsule or hull) reaches from ``origin`` along the
+    horizontal unit ``direction``: the largest projection of a point of it."""
+    v = np.asarray(direction, dtype=float)
+    o = np.asarray(origin, dtype=float)
+    if body.shape == "capsule":
+        ends = [body.centre + s * 0.5 * body.length * body.axis for s in (-1.0, 1.0)]
+        return max(float((e - o) @ v) for e in ends) + float(body.radius)
+    return float(np.max((np.asarray(body.points, dtype=float) - o) @ v))
+
+
+def along_distance(target, neighbour, direction: np.ndarray, slide_max: float, clear: float) -> float:
+    """How far (m) to push the capsule ``target`` along ``direction`` (its horizontal axis, one
+    way) so that a grasp point ``slide_max`` (m) from its middle that way lies ``clear`` (m) past
+    the farthest point of ``neighbour``'s body that way; ≤ 0 when it already does."""
+    return body_reach(neighbour, target.centre, direction) + float(clear) - float(slide_max)

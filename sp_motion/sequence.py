@@ -44,9 +44,11 @@ from .push import (
     PUSH_SEGMENTS,
     PushConfig,
     PushPlan,
+    along_distance,
     axis_point,
     axis_points,
     body_distance,
+    horizontal_axis,
     push_direction,
     push_rotation,
 )
@@ -836,10 +838,11 @@ class SequencePlanner:
             return q_end
         return q_now
 
-    def _fingertip_box(self) -> tuple[float, float]:
+    def _fingertip_box(self) -> tuple[float, float, float]:
         """(m) The open fingers in the TCP frame: how far from the TCP their inner faces are
-        across the closing axis, and how far below the TCP their lowest points are."""
-        inner, depth = math.inf, 0.0
+        across the closing axis, how far below the TCP their lowest points are, and how far
+        from the TCP the outer face of the lowest finger geometry (the fingertip) is."""
+        inner, depth, outer = math.inf, -math.inf, 0.0
         links = set(self.robot.gripper.finger_links)
         gos = self.checker.geom_model.geometryObjects
         for k, M in self.checker._tcp_rigid().items():
@@ -851,12 +854,17 @@ class SequencePlanner:
             corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
             P = corners @ M.rotation.T + M.translation
             inner = min(inner, float(np.min(np.abs(P[:, 1]))))
-            depth = max(depth, float(np.max(P[:, 2])))  # tool z points down
-        return inner, depth
+            low = float(np.max(P[:, 2]))  # tool z points down
+            if low > depth + 1e-9:
+                depth, outer = low, float(np.max(np.abs(P[:, 1])))
+            elif low > depth - 1e-9:
+                outer = max(outer, float(np.max(np.abs(P[:, 1]))))
+        return inner, depth, outer
 
     def _push(self, i: int, det, tubers: dict, q_now: np.ndarray):
         """Plan the push of tuber ``i`` away from its nearest neighbour (see :mod:`sp_motion.push`):
-        (PushPlan, pieces, q at the end); PlanningError when there is none."""
+        across its axis, else (``PushConfig.along``) along it; (PushPlan, pieces, q at the end);
+        PlanningError when there is none."""
         pc: PushConfig = self.config.push
         target = tubers[i]
         if target.shape != "capsule":
@@ -868,11 +876,32 @@ class SequencePlanner:
         (gap, _, _), j = min(others, key=lambda x: x[0][0])
         if gap > pc.touch_gap:
             raise PlanningError(f"the nearest tuber ({j}) is {gap * 1e3:.0f} mm away: not what blocks the pick")
-        d = push_direction(target, *axis_points(target, tubers[j]))
+        errors: list[str] = []
+        for kind in ("across", "along") if pc.along else ("across",):
+            try:
+                how = self._push_across if kind == "across" else self._push_along
+                T0, d, distance, above, travel = how(i, det, target, j, tubers[j], gap)
+                pieces, q_end = self._push_motion(i, target, tubers, q_now, T0, d, travel)
+            except PlanningError as exc:
+                errors.append(f"{kind}: {exc}" if pc.along else str(exc))
+                continue
+            plan = PushPlan(tuber=i, neighbour=j, direction=d, distance=distance, start=T0,
+                            end=pin.SE3(T0.rotation, T0.translation + travel * d),
+                            height_above_axis=float(above), kind=kind)
+            return plan, pieces, q_end
+        raise PlanningError("; ".join(errors))
+
+    def _push_across(self, i: int, det, target, j: int, neighbour, gap: float):
+        """Where and how far to push tuber ``i`` across its axis, away from tuber ``j``:
+        (TCP pose at the push start, direction, distance, fingertip above the axis, TCP travel)."""
+        from perception.obstacles import EDGE_PAD_M, POINT_TOLERANCE_M
+
+        pc: PushConfig = self.config.push
+        d = push_direction(target, *axis_points(target, neighbour))
         if d is None:
             raise PlanningError("the tuber's axis is vertical")
         R = push_rotation(target, d)
-        inner, depth = self._fingertip_box()
+        inner, depth, _ = self._fingertip_box()
         r = float(target.radius)
         seen = self._visible_points(det)
         half_width = 0.5 * float(det.width_m) if getattr(det, "width_m", None) else r
@@ -881,6 +910,7 @@ class SequencePlanner:
         # the middle first: a push there rolls it without turning it; towards the ends (``span``)
         # the bodies' round caps may leave a deeper V
         ground = float(self.cell.ground_z)
+        z_low = ground + self.plan_config.collision_margin + 0.002
         for u in sorted(np.linspace(-pc.span, pc.span, 9) * (half + 0.5 * r), key=abs):
             p = axis_point(target, u)
             top = math.inf  # the highest point seen of the tuber about here
@@ -890,6 +920,7 @@ class SequencePlanner:
             # the fingertip's lowest point (world z): from the body's axis (and min_rise of the
             # tuber's seen height) up to min_depth below its seen top
             z = p[2] if not math.isfinite(top) else max(p[2], ground + pc.min_rise * (top - ground))
+            z = max(z, z_low)  # the push lines keep the ground margin
             z_max = min(p[2] + pc.max_height * r, top - pc.min_depth * half_width)
             while z <= z_max + 1e-12 and (best is None or z - p[2] < best[0] - 1e-12):
                 above = z - p[2]  # compared across the places along it: lowest on the body wins
@@ -908,10 +939,8 @@ class SequencePlanner:
         last: PlanningError | None = None
         for distance in [want, *np.arange(np.floor(want * 100 - 1e-6) / 100, pc.min_distance - 1e-9, -0.01)]:
             try:
-                self._check_sweep(i, target, d, distance, j, tubers[j], gap)
-                if det.grasp is not None and \
-                        not self.cell.pick_region.contains((det.grasp.point + distance * d)[:2]):
-                    raise PlanningError(f"pushed {distance * 100:.0f} cm, it would leave the pick region")
+                self._check_sweep(i, target, d, distance, j, neighbour, gap)
+                self._check_region(det, d, distance)
                 break
             except PlanningError as exc:
                 last = exc
@@ -919,10 +948,85 @@ class SequencePlanner:
             assert last is not None
             raise last
         distance = float(distance)
+        # the fingertip first crosses the clearance and the body's padding to meet the tuber itself
+        return T0, d, distance, above, distance + pc.clearance + EDGE_PAD_M + POINT_TOLERANCE_M
+
+    def _push_along(self, i: int, det, target, j: int, neighbour, gap: float):
+        """Where and how far to push tuber ``i`` along its axis, from the end away from which
+        the shorter push makes it stick out past tuber ``j`` (see :mod:`sp_motion.push`):
+        (TCP pose at the push start, direction, distance, fingertip above the axis at the end,
+        TCP travel)."""
         from perception.obstacles import EDGE_PAD_M, POINT_TOLERANCE_M
 
-        # the fingertip first crosses the clearance and the body's padding to meet the tuber itself
-        T1 = pin.SE3(R, T0.translation + (distance + pc.clearance + EDGE_PAD_M + POINT_TOLERANCE_M) * d)
+        from .targets import MAX_SLIDE_FRACTION
+
+        pc: PushConfig = self.config.push
+        a = horizontal_axis(target)
+        if a is None:
+            raise PlanningError("the tuber's axis is vertical")
+        length = float(getattr(det, "length_m", None) or target.length)
+        slide_max = min(max((abs(float(x)) for x in self.plan_config.slide_offsets_m), default=0.0),
+                        MAX_SLIDE_FRACTION * length)
+        inner, depth, outer = self._fingertip_box()
+        r = float(target.radius)
+        # the fingertips' lowest point clear of the ground by the margin the push lines keep
+        z_low = float(self.cell.ground_z) + self.plan_config.collision_margin + 0.002
+        why: list[str] = []
+        for distance, d in sorted(((along_distance(target, neighbour, v, slide_max, pc.along_clear), v)
+                                   for v in (a, -a)), key=lambda x: x[0]):
+            if distance <= 0:
+                why.append(f"a grasp point slid {slide_max * 100:.0f} cm already lies past tuber {j}'s end: "
+                           "what blocks the pick is not beside it")
+                continue
+            if distance > pc.along_max_distance:
+                why.append(f"it would have to be pushed {distance * 1e3:.0f} mm along its axis to stick out "
+                           f"past tuber {j} (at most {pc.along_max_distance * 1e3:.0f} mm)")
+                continue
+            try:
+                self._check_sweep(i, target, d, distance, j, neighbour, gap)
+                self._check_region(det, d, distance)
+            except PlanningError as exc:
+                why.append(str(exc))
+                continue
+            # the end of the body's axis segment behind (on the -d side)
+            e = target.centre - 0.5 * float(target.length) * np.sign(float(target.axis @ d)) * target.axis
+            z_tcp = max(float(e[2]), z_low + depth)  # the fingertip's middle about the axis' height
+            found, hit = None, None
+            # tool y along d (the front finger's outer face pushes), then the hand turned by π
+            # about the vertical (the other finger pushes; the arm's last links sit elsewhere)
+            for R in (push_rotation(target, d), push_rotation(target, d) @ np.diag([-1.0, -1.0, 1.0])):
+                # back off from the body's end until the hand is clear of everything (the target too)
+                for s in np.arange(outer + r + pc.clearance, outer + r + 0.06, 0.002):
+                    T = pin.SE3(R, np.array([e[0], e[1], z_tcp]) - s * d)
+                    contacts = self.checker.tcp_contacts(T, slack=-0.001)
+                    if not contacts:
+                        found = (T, s)
+                        break
+                    hit = contacts[0]
+                if found:
+                    break
+            if found is None:
+                why.append(f"no room for the fingers beyond its end ({hit})")
+                continue
+            T, s = found
+            # the front fingertip's outer face first crosses the gap to the body and its padding
+            travel = float(distance + (s - outer - r) + EDGE_PAD_M + POINT_TOLERANCE_M)
+            return T, d, float(distance), z_tcp - depth - float(e[2]), travel
+        raise PlanningError(" / ".join(dict.fromkeys(why)))
+
+    def _check_region(self, det, d: np.ndarray, distance: float) -> None:
+        """PlanningError when the tuber's grasp point, pushed ``distance`` (m) along ``d``,
+        would leave the pick region."""
+        if det.grasp is not None and not self.cell.pick_region.contains((det.grasp.point + distance * d)[:2]):
+            raise PlanningError(f"pushed {distance * 100:.0f} cm, it would leave the pick region")
+
+    def _push_motion(self, i: int, target, tubers: dict, q_now: np.ndarray, T0: pin.SE3, d: np.ndarray,
+                     travel: float):
+        """The push's pieces from ``q_now``: transfer above ``T0``, straight down to it, the TCP
+        ``travel`` (m) along ``d``, straight up; (pieces, q at the end)."""
+        pc: PushConfig = self.config.push
+        R = T0.rotation
+        T1 = pin.SE3(R, T0.translation + travel * d)
         up = np.array([0.0, 0.0, pc.approach])
         T_pre, T_post = pin.SE3(R, T0.translation + up), pin.SE3(R, T1.translation + up)
         name = _tuber_name(i)
@@ -943,9 +1047,7 @@ class SequencePlanner:
         finally:
             self._restore(i, tubers)
         pieces += [("push_approach", down), ("push", push), ("push_retreat", back)]
-        plan = PushPlan(tuber=i, neighbour=j, direction=d, distance=distance, start=T0, end=T1,
-                        height_above_axis=float(above))
-        return plan, pieces, back.q_end
+        return pieces, back.q_end
 
     def _check_sweep(self, i: int, target, d: np.ndarray, distance: float, j: int, neighbour, gap: float) -> None:
         """The pushed body, moved along ``d`` (world) in steps of half the ``sweep_clearance`` up

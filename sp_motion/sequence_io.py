@@ -10,7 +10,9 @@ JSON layout (SI units, joint order of ``joint_names``, base frame; poses 4×4 ro
      "picks": [{"tuber", "status", "reason", "shape_class",
                 "grasp": {"point": [3], "axis": [3], "width": float | null} | null,
                 "place": int | null, "release_point": [3] | null, "t_start", "t_end",
-                "transfers": {leg: "direct" | "via" | "ompl"}, "timing_ms": {stage: ms}}],
+                "transfers": {leg: "direct" | "via" | "ompl"}, "timing_ms": {stage: ms},
+                "push": {"kind": "across" | "along", "neighbour": int, "direction": [3],
+                         "distance": float, "start": [3], "end": [3]} | null}],
      "obstacles": [Obstacle.to_dict()], "cell": WorkCell.to_dict(),
      "limits": {"q_min", "q_max", "qd_max", "qdd_max", "qddd_max"}, "timing_ms": {..}}
 
@@ -75,6 +77,31 @@ class SequenceSegment:
                 "t_end": float(self.t_end)}
 
 
+@dataclass(frozen=True)
+class SequencePush:
+    """A skipped tuber's singulation push (see :class:`sp_motion.push.PushPlan`): ``kind``,
+    the ``neighbour`` it was pushed away from (detection index), the horizontal unit
+    ``direction``, the ``distance`` (m) the tuber is pushed, and the TCP positions (m, base
+    frame) where the push line starts and ends."""
+
+    kind: str
+    neighbour: int
+    direction: np.ndarray
+    distance: float
+    start: np.ndarray
+    end: np.ndarray
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "neighbour": int(self.neighbour), "direction": _floats(self.direction),
+                "distance": float(self.distance), "start": _floats(self.start), "end": _floats(self.end)}
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, SequencePush) and self.to_dict() == other.to_dict()
+
+
+PUSH_KINDS = ("across", "along")
+
+
 @dataclass(kw_only=True)
 class SequencePick:
     """One tuber of a sequence file (see :class:`sp_motion.sequence.PickRecord`): the grasp as
@@ -93,6 +120,7 @@ class SequencePick:
     t_end: float = 0.0
     transfers: dict[str, str] = field(default_factory=dict)
     timing_ms: dict[str, float] = field(default_factory=dict)
+    push: SequencePush | None = None
 
     @property
     def planning_ms(self) -> float:
@@ -112,7 +140,8 @@ class SequencePick:
                 "place": None if self.place is None else int(self.place),
                 "release_point": None if self.release_point is None else _floats(self.release_point),
                 "t_start": float(self.t_start), "t_end": float(self.t_end),
-                "transfers": dict(self.transfers), "timing_ms": dict(self.timing_ms)}
+                "transfers": dict(self.transfers), "timing_ms": dict(self.timing_ms),
+                "push": None if self.push is None else self.push.to_dict()}
 
 
 def _floats(v) -> list[float]:
@@ -174,7 +203,11 @@ class SequenceFile(StoredSamples):
                 release_point=None if p.release_point is None else np.asarray(p.release_point, dtype=float).copy(),
                 t_start=float(p.t_start), t_end=float(p.t_end),
                 transfers={str(k): str(v) for k, v in p.transfers.items()},
-                timing_ms={str(k): float(v) for k, v in p.timing_ms.items()}))
+                timing_ms={str(k): float(v) for k, v in p.timing_ms.items()},
+                push=None if p.push is None else SequencePush(
+                    kind=str(p.push.kind), neighbour=int(p.push.neighbour),
+                    direction=np.asarray(p.push.direction, dtype=float).copy(), distance=float(p.push.distance),
+                    start=p.push.start.translation.copy(), end=p.push.end.translation.copy())))
         return cls(robot=str(robot.name), joint_names=[str(n) for n in robot.joint_names],
                    tcp_frame=str(robot.tcp_frame), dt=dt, q_start=np.asarray(seq.q_start, dtype=float).copy(),
                    t=t, q=q, qd=qd, qdd=qdd, segments=segments, gripper=list(seq.gripper), picks=picks,
@@ -282,6 +315,7 @@ def _read_pick(r: _SeqReader, p, i: int) -> SequencePick:
     place = r.key(p, "place", ctx)
     rel = r.key(p, "release_point", ctx)
     transfers = r.obj(r.key(p, "transfers", ctx), f"{ctx}transfers")
+    push = _read_push(r, p.get("push"), f"{ctx}push")  # optional: files before pushes have none
     for leg, method in transfers.items():
         if method not in TRANSFER_METHODS:
             r.fail(f"{ctx}transfers.{leg} is {_short(method)}, expected one of {', '.join(TRANSFER_METHODS)}")
@@ -295,7 +329,21 @@ def _read_pick(r: _SeqReader, p, i: int) -> SequencePick:
         t_start=r.number(r.key(p, "t_start", ctx), f"{ctx}t_start"),
         t_end=r.number(r.key(p, "t_end", ctx), f"{ctx}t_end"),
         transfers={str(k): str(v) for k, v in transfers.items()},
-        timing_ms=r.numbers(r.key(p, "timing_ms", ctx), f"{ctx}timing_ms"))
+        timing_ms=r.numbers(r.key(p, "timing_ms", ctx), f"{ctx}timing_ms"), push=push)
+
+
+def _read_push(r, d, ctx: str) -> SequencePush | None:
+    if d is None:
+        return None
+    r.obj(d, ctx)
+    kind = r.key(d, "kind", ctx + ".")
+    if kind not in PUSH_KINDS:
+        r.fail(f"{ctx}.kind is {_short(kind)}, expected one of {', '.join(PUSH_KINDS)}")
+    return SequencePush(kind=kind, neighbour=r.integer(r.key(d, "neighbour", ctx + "."), f"{ctx}.neighbour", 0),
+                        direction=r.array(r.key(d, "direction", ctx + "."), f"{ctx}.direction", (3,)),
+                        distance=r.number(r.key(d, "distance", ctx + "."), f"{ctx}.distance"),
+                        start=r.array(r.key(d, "start", ctx + "."), f"{ctx}.start", (3,)),
+                        end=r.array(r.key(d, "end", ctx + "."), f"{ctx}.end", (3,)))
 
 
 def read_sequence_json(path) -> SequenceFile:

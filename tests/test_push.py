@@ -213,7 +213,7 @@ def test_a_push_into_something_else_is_refused(alone):
     _, sp = _plan(det, [ob, nb, stone])
     rec = sp.picks[0]
     assert rec.push is None
-    assert "no push: pushed 3 cm it would come within" in rec.reason and "stone_0" in rec.reason, rec.reason
+    assert "no push: across: pushed 3 cm it would come within" in rec.reason and "stone_0" in rec.reason, rec.reason
 
 
 def test_a_tuber_whose_neighbour_is_not_close_is_not_pushed(alone):
@@ -252,9 +252,105 @@ def test_a_sequence_with_a_push_is_written_and_read_back(alone, tmp_path):
     assert names[-4:] == [*PUSH_SEGMENTS, "home"]
     assert {s.pick for s in back.segments if s.name in PUSH_SEGMENTS} == {0}
     assert back.picks[0].status == "skipped" and "pushed" in back.picks[0].reason
+    bp, push = back.picks[0].push, sp.picks[0].push
+    assert bp is not None and bp.kind == push.kind == "across" and bp.neighbour == push.neighbour
+    assert bp.distance == push.distance and np.array_equal(bp.direction, push.direction)
+    assert np.array_equal(bp.start, push.start.translation) and np.array_equal(bp.end, push.end.translation)
+    # a malformed push entry is one clear error line naming it
+    import json
+
+    doc = json.loads(path.read_text())
+    doc["picks"][0]["push"]["kind"] = "sideways"
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(doc))
+    with pytest.raises(InputError, match=r"picks\[0\]\.push\.kind is 'sideways', expected one of across, along"):
+        read_sequence_json(bad)
+    del doc["picks"][0]["push"]  # a file written before pushes: none
+    bad.write_text(json.dumps(doc))
+    assert read_sequence_json(bad).picks[0].push is None
     assert [e.action for e in back.gripper][-1] == "open"
     # the meshcat replay draws it (the push is part of the trajectory; nothing is carried)
     from sp_motion.viz.viewer import export_sequence_html
 
     html = export_sequence_html(sp, path=tmp_path / "s.html")
     assert (tmp_path / "s.html").stat().st_size > 10_000 and html is not None
+
+
+def _level_in_the_middle(det, ob: Obstacle):
+    """``det`` and ``ob`` moved to the middle of the bed, away from the crate, with the body's
+    axis turned level (a push along it then keeps its height)."""
+    delta = np.array([-0.05, 0.12, 0.0])
+    a = np.array([ob.axis[0], ob.axis[1], 0.0])
+    ob = dataclasses.replace(ob, centre=ob.centre + delta, axis=a / np.linalg.norm(a))
+    det = dataclasses.replace(det, point_base=det.point_base + delta,
+                              grasp=dataclasses.replace(det.grasp, point=det.grasp.point + delta))
+    return det, ob
+
+
+def _beside(ob: Obstacle, gap: float, shorter: float) -> Obstacle:
+    """A tuber as thick as ``ob`` lying on the soil against it (``gap`` m between the bodies),
+    parallel, ``shorter`` m shorter, level with its middle: no fingertip fits in the V."""
+    c = ob.centre + _side(ob) * (2 * ob.radius + gap)
+    c[2] = ob.radius
+    return Obstacle("tuber_1", "tuber", "capsule", centre=c, axis=ob.axis, length=ob.length - shorter,
+                    radius=ob.radius, detection_index=1)
+
+
+def _ends(ob: Obstacle, d: np.ndarray) -> float:
+    """How far (m) the body reaches from its centre along the horizontal unit ``d``."""
+    return abs(float(ob.axis @ d)) * 0.5 * ob.length + ob.radius
+
+
+def test_a_tuber_with_no_room_beside_it_is_pushed_along_its_axis_past_its_neighbour(alone):
+    det, ob = _level_in_the_middle(*alone)
+    nb = _beside(ob, -0.002, 0.0)
+    planner, sp = _plan(det, [ob, nb])
+    rec, pc = sp.picks[0], planner.config.push
+    push = rec.push
+    assert push is not None and push.kind == "along", rec.reason
+    a = np.array([ob.axis[0], ob.axis[1], 0.0]) / np.linalg.norm(ob.axis[:2])
+    assert abs(push.direction @ a) == pytest.approx(1.0) and abs(push.direction[2]) < 1e-12
+    # far enough: a grasp point slid as far as the planner slides lies along_clear past the
+    # neighbour's body (projections of the two capsules, computed here)
+    slide = min(max(abs(s) for s in planner.plan_config.slide_offsets_m), 0.3 * det.length_m)
+    moved = dataclasses.replace(ob, centre=ob.centre + push.distance * push.direction)
+    nb_reach = float((nb.centre - ob.centre) @ push.direction) + _ends(nb, push.direction)
+    assert push.distance + slide >= nb_reach + pc.along_clear - 1e-9
+    assert push.distance <= pc.along_max_distance
+    # pushed, it never comes nearer the neighbour (coal on the bodies, every 5 mm)
+    for s in np.linspace(0.0, push.distance, 12):
+        assert _gap(dataclasses.replace(ob, centre=ob.centre + s * push.direction), nb) >= _gap(ob, nb) - 1e-4
+    # forward kinematics: a horizontal line along the axis, the length PushPlan says
+    robot = planner.robot
+    seg = {s.name: s for s in rec.segments}
+    q = lambda t: sp.trajectory.sample(np.array([t]))[0][0]  # noqa: E731
+    p0, p1 = robot.fk(q(seg["push"].t_start)).translation, robot.fk(q(seg["push"].t_end)).translation
+    move = p1 - p0
+    assert abs(move[2]) < 2e-3 and move @ push.direction > 0
+    planned = np.linalg.norm(push.end.translation - push.start.translation)
+    assert np.linalg.norm(move[:2]) == pytest.approx(planned, abs=2e-3)
+    assert np.linalg.norm(move[:2]) > push.distance
+    # the push starts with the hand behind the tuber's end: its TCP beyond the body's reach
+    assert float((p0 - ob.centre) @ -push.direction) > _ends(ob, push.direction)
+    # low on its end (it slides, it is not rolled over), the ground margin kept
+    low = _lowest_finger_point(robot, q(seg["push"].t_start))
+    assert planner.plan_config.collision_margin - 1e-3 <= low < ob.centre[2] + 0.5 * ob.radius
+    # 1 kHz: nothing of the robot enters the neighbour's body, nor the target's before the push,
+    # nor the target where it was pushed to on the way home
+    ts = np.arange(push.t_start, push.t_end, 1e-3)
+    Q = sp.trajectory.sample(ts)[0]
+    assert min(_min_distance(robot, qk, nb) for qk in Q) >= 0.0
+    assert min(_min_distance(robot, qk, ob) for qk in Q[ts < seg["push"].t_start]) >= 0.0
+    home = next(sg for sg in sp.trajectory.segments if sg.name == "home")
+    Qh = sp.trajectory.sample(np.arange(home.t_start, home.t_end, 1e-3))[0]
+    assert min(_min_distance(robot, qk, moved) for qk in Qh) >= 0.0
+
+
+def test_no_push_along_when_it_is_off_or_would_have_to_go_too_far(alone):
+    det, ob = _level_in_the_middle(*alone)
+    _, sp = _plan(det, [ob, _beside(ob, -0.002, 0.0)], push=PushConfig(along=False))
+    rec = sp.picks[0]
+    assert rec.push is None and "no push: no room for a fingertip" in rec.reason, rec.reason
+    _, sp = _plan(det, [ob, _beside(ob, -0.002, -0.04)])  # the neighbour 4 cm longer
+    rec = sp.picks[0]
+    assert rec.push is None and "along: it would have to be pushed" in rec.reason, rec.reason
