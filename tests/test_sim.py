@@ -144,6 +144,29 @@ def test_a_push_moves_a_tuber_away_from_its_neighbour_in_physics():
 
 
 @pytest.mark.slow
+def test_a_push_along_its_axis_slides_a_tuber_past_its_neighbour_in_physics():
+    """Trial seed 31: a tuber lies against another with no room for a fingertip in the V; it is
+    pushed along its own axis from its end (PushConfig.along). In MuJoCo it slides along the push
+    by most of the planned distance without being lifted or turned over, nothing else moves, and
+    the next look picks it: it ends in the crate."""
+    r = run_trial(31, TrialConfig(), keep_artifacts=True)
+    pushes = [w for w in r.artifacts.windows if w.kind == "push"]
+    assert [w.rec.push.kind for w in pushes] == ["along"], [(t.id, t.reason, t.events[:1]) for t in r.tubers]
+    w = pushes[0]
+    ex, cm = r.artifacts.execution, r.artifacts.cell_model
+    a, b = ex.index(w.t_touch), ex.index(w.t_end)
+    rel = ex.positions[a:b + 1, w.k] - ex.positions[a, w.k]
+    along = rel[:, :2] @ w.rec.push.direction[:2]
+    assert along[-1] >= 0.7 * w.rec.push.distance, (along[-1], w.rec.push.distance)
+    assert np.abs(rel[:, 2]).max() < 0.01
+    others = [k for k, body in enumerate(cm.bodies) if body.kind == "tuber" and k != w.k]
+    assert np.linalg.norm(ex.positions[b, others, :2] - ex.positions[a, others, :2], axis=1).max() < 0.01
+    pushed = next(t for t in r.tubers if t.pushes)
+    assert pushed.id == w.gid and pushed.status == "placed", pushed
+    assert not any(t.reason == "collision" for t in r.tubers)
+
+
+@pytest.mark.slow
 def test_a_tuber_a_later_look_loses_is_planned_from_the_earlier_one():
     """Trial seed 12: after the first pick the next look merges two touching tubers into one
     rejected outline; their depth is unchanged, so their earlier detections are planned again
