@@ -10,8 +10,9 @@ depth=data.depth_m)``. Measured:
     and ``visible_fraction >= 0.5``, ``width_m <=`` the gripper's max opening (0.08 m for the FR3),
     and the gt ``point_base`` inside the cell's pick region — of which a picked detection matched
     them. A detection matches the gt tuber whose mesh (any vertex) is nearest to the detection's
-    base-frame grasp point, if within ``--match-radius`` (3 cm). Also given without the pick-region
-    condition, and for every visible tuber.
+    base-frame grasp point, if within ``--match-radius`` (3 cm). Also given for those at least
+    5 mm narrower than the opening (``SPARE_M``), without the pick-region condition, and for
+    every visible tuber.
 (b) **independent dense check** of every returned sequence at ``--rate`` Hz (1 kHz default; every
     segment end too): the robot vs itself and the ground on its exact meshes
     (``tests/exact_check.py``'s ``ExactChecker``, contact margin 0, the soil allowance near the
@@ -62,6 +63,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 N_TUBERS = (5, 9)
 MIN_VISIBLE_FRACTION = 0.5
 REASON_CHARS = 40
+#: A second count of the graspable tubers: those that leave the open gripper at least this much
+#: (m) to spare. "Graspable" counts every tuber up to the opening itself; on the 50 default
+#: scenes 8 of the 29 it did not plan were 78-80 mm wide for the 80 mm Franka hand (measured
+#: 80-81 mm: "object width exceeds the gripper's max opening"), which no real grasp takes.
+SPARE_M = 0.005
+SPARE_KEY = "graspable, in pick region, >= 5 mm to spare in the opening"
 
 
 def reason_key(reason: str) -> str:
@@ -447,6 +454,7 @@ def main(argv=None) -> int:
             if graspable(t, max_open, region) and t["id"] not in picked_gt:
                 missed[why.get(t["id"], "plan_sequence raised" if sp is None else "no detection matched")] += 1
             for key, ok in (("graspable, in pick region", graspable(t, max_open, region)),
+                            (SPARE_KEY, graspable(t, max_open - SPARE_M, region)),
                             ("graspable, anywhere in view", graspable(t, max_open, region, in_region=False)),
                             ("visible (visible_px > 0)", bool(t.get("visible_px")))):
                 if ok:
@@ -467,7 +475,7 @@ def main(argv=None) -> int:
     def row(k, v):
         print(f"| {k} | {v} |")
 
-    for key in ("graspable, in pick region", "graspable, anywhere in view", "visible (visible_px > 0)"):
+    for key in ("graspable, in pick region", SPARE_KEY, "graspable, anywhere in view", "visible (visible_px > 0)"):
         n, m = n_gt[key], n_planned[key]
         row(f"gt tubers planned: {key}", f"{m} / {n} = {100 * m / max(n, 1):.1f} %")
     row("detections / sequence records / picked / skipped",
