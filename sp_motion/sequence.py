@@ -842,7 +842,7 @@ class SequencePlanner:
         """(m) The open fingers in the TCP frame: how far from the TCP their inner faces are
         across the closing axis, how far below the TCP their lowest points are, and how far
         from the TCP the outer face of the lowest finger geometry (the fingertip) is."""
-        inner, depth, outer = math.inf, -math.inf, 0.0
+        inner, depth, outer = math.inf, 0.0, 0.0
         links = set(self.robot.gripper.finger_links)
         gos = self.checker.geom_model.geometryObjects
         for k, M in self.checker._tcp_rigid().items():
@@ -967,7 +967,7 @@ class SequencePlanner:
         length = float(getattr(det, "length_m", None) or target.length)
         slide_max = min(max((abs(float(x)) for x in self.plan_config.slide_offsets_m), default=0.0),
                         MAX_SLIDE_FRACTION * length)
-        inner, depth, outer = self._fingertip_box()
+        _, depth, outer = self._fingertip_box()
         r = float(target.radius)
         # the fingertips' lowest point clear of the ground by the margin the push lines keep
         z_low = float(self.cell.ground_z) + self.plan_config.collision_margin + 0.002
