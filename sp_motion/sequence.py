@@ -23,6 +23,7 @@ has changed by then); every tuber ends ``picked`` or ``skipped``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -878,22 +879,30 @@ class SequencePlanner:
             raise PlanningError(f"the nearest tuber ({j}) is {gap * 1e3:.0f} mm away: not what blocks the pick")
         errors: list[str] = []
         for kind in ("across", "along") if pc.along else ("across",):
+            how = self._push_across if kind == "across" else self._push_along
+            why: list[str] = []
             try:
-                how = self._push_across if kind == "across" else self._push_along
-                T0, d, distance, above, travel = how(i, det, target, j, tubers[j], gap)
-                pieces, q_end = self._push_motion(i, target, tubers, q_now, T0, d, travel)
+                candidates = how(i, det, target, j, tubers[j], gap)
             except PlanningError as exc:
-                errors.append(f"{kind}: {exc}" if pc.along else str(exc))
-                continue
-            plan = PushPlan(tuber=i, neighbour=j, direction=d, distance=distance, start=T0,
-                            end=pin.SE3(T0.rotation, T0.translation + travel * d),
-                            height_above_axis=float(above), kind=kind)
-            return plan, pieces, q_end
+                candidates, why = [], [str(exc)]
+            for T0, d, distance, above, travel in candidates:  # the first whose motion is feasible
+                try:
+                    pieces, q_end = self._push_motion(i, target, tubers, q_now, T0, d, travel)
+                except PlanningError as exc:
+                    why.append(str(exc))
+                    continue
+                plan = PushPlan(tuber=i, neighbour=j, direction=d, distance=distance, start=T0,
+                                end=pin.SE3(T0.rotation, T0.translation + travel * d),
+                                height_above_axis=float(above), kind=kind)
+                return plan, pieces, q_end
+            msg = " / ".join(dict.fromkeys(why))
+            errors.append(f"{kind}: {msg}" if pc.along else msg)
         raise PlanningError("; ".join(errors))
 
     def _push_across(self, i: int, det, target, j: int, neighbour, gap: float):
-        """Where and how far to push tuber ``i`` across its axis, away from tuber ``j``:
-        (TCP pose at the push start, direction, distance, fingertip above the axis, TCP travel)."""
+        """Where and how far to push tuber ``i`` across its axis, away from tuber ``j``: a list of
+        one (TCP pose at the push start, direction, distance, fingertip above the axis, TCP
+        travel); PlanningError when there is none."""
         from perception.obstacles import EDGE_PAD_M, POINT_TOLERANCE_M
 
         pc: PushConfig = self.config.push
@@ -949,13 +958,13 @@ class SequencePlanner:
             raise last
         distance = float(distance)
         # the fingertip first crosses the clearance and the body's padding to meet the tuber itself
-        return T0, d, distance, above, distance + pc.clearance + EDGE_PAD_M + POINT_TOLERANCE_M
+        return [(T0, d, distance, above, distance + pc.clearance + EDGE_PAD_M + POINT_TOLERANCE_M)]
 
     def _push_along(self, i: int, det, target, j: int, neighbour, gap: float):
-        """Where and how far to push tuber ``i`` along its axis, from the end away from which
-        the shorter push makes it stick out past tuber ``j`` (see :mod:`sp_motion.push`):
-        (TCP pose at the push start, direction, distance, fingertip above the axis at the end,
-        TCP travel)."""
+        """Where and how far to push tuber ``i`` along its axis so that it sticks out past tuber
+        ``j`` (see :mod:`sp_motion.push`), best first — the shorter push first, each way with
+        the hand as found and turned by π: a list of (TCP pose at the push start, direction,
+        distance, fingertip above the axis at the end, TCP travel); PlanningError when none."""
         from perception.obstacles import EDGE_PAD_M, POINT_TOLERANCE_M
 
         from .targets import MAX_SLIDE_FRACTION
@@ -965,15 +974,23 @@ class SequencePlanner:
         if a is None:
             raise PlanningError("the tuber's axis is vertical")
         length = float(getattr(det, "length_m", None) or target.length)
-        slide_max = min(max((abs(float(x)) for x in self.plan_config.slide_offsets_m), default=0.0),
-                        MAX_SLIDE_FRACTION * length)
+        # the farthest slide the planner will try (grasp_candidates keeps offsets within
+        # MAX_SLIDE_FRACTION of the length), as far as it goes horizontally
+        slide_max = max((abs(float(x)) for x in self.plan_config.slide_offsets_m
+                         if abs(float(x)) <= MAX_SLIDE_FRACTION * length + 1e-12), default=0.0)
+        slide_max *= float(np.linalg.norm(target.axis[:2]) / np.linalg.norm(target.axis))
+        # the slides start from the detection's grasp point, which need not be the body's middle
+        origins = [target] + ([dataclasses.replace(target, centre=np.asarray(det.grasp.point, dtype=float))]
+                              if getattr(det, "grasp", None) is not None else [])
         _, depth, outer = self._fingertip_box()
         r = float(target.radius)
         # the fingertips' lowest point clear of the ground by the margin the push lines keep
         z_low = float(self.cell.ground_z) + self.plan_config.collision_margin + 0.002
         why: list[str] = []
-        for distance, d in sorted(((along_distance(target, neighbour, v, slide_max, pc.along_clear), v)
-                                   for v in (a, -a)), key=lambda x: x[0]):
+        out = []
+        pushes = sorted(((max(along_distance(o, neighbour, v, slide_max, pc.along_clear) for o in origins), v)
+                         for v in (a, -a)), key=lambda x: x[0])
+        for distance, d in pushes:
             if distance <= 0:
                 why.append(f"a grasp point slid {slide_max * 100:.0f} cm already lies past tuber {j}'s end: "
                            "what blocks the pick is not beside it")
@@ -991,28 +1008,57 @@ class SequencePlanner:
             # the end of the body's axis segment behind (on the -d side)
             e = target.centre - 0.5 * float(target.length) * np.sign(float(target.axis @ d)) * target.axis
             z_tcp = max(float(e[2]), z_low + depth)  # the fingertip's middle about the axis' height
-            found, hit = None, None
-            # tool y along d (the front finger's outer face pushes), then the hand turned by π
+            hit = None
+            # tool y along d (the front finger's outer face pushes), and the hand turned by π
             # about the vertical (the other finger pushes; the arm's last links sit elsewhere)
             for R in (push_rotation(target, d), push_rotation(target, d) @ np.diag([-1.0, -1.0, 1.0])):
                 # back off from the body's end until the hand is clear of everything (the target too)
-                for s in np.arange(outer + r + pc.clearance, outer + r + 0.06, 0.002):
+                start = outer + r + pc.clearance
+                for s in np.arange(start, start + 0.06, 0.002):
                     T = pin.SE3(R, np.array([e[0], e[1], z_tcp]) - s * d)
                     contacts = self.checker.tcp_contacts(T, slack=-0.001)
                     if not contacts:
-                        found = (T, s)
+                        # the gripper first crosses the gap to the body (whichever part of it
+                        # meets it first: higher up the finger reaches farther forward) and the
+                        # body's padding to meet the tuber itself
+                        gap_in = self._gap_along(T, d, target, reach=s - outer)
+                        travel = distance + gap_in + EDGE_PAD_M + POINT_TOLERANCE_M
+                        out.append((T, d, float(distance), z_tcp - depth - float(e[2]), float(travel)))
                         break
                     hit = contacts[0]
-                if found:
-                    break
-            if found is None:
-                why.append(f"no room for the fingers beyond its end ({hit})")
-                continue
-            T, s = found
-            # the front fingertip's outer face first crosses the gap to the body and its padding
-            travel = float(distance + (s - outer - r) + EDGE_PAD_M + POINT_TOLERANCE_M)
-            return T, d, float(distance), z_tcp - depth - float(e[2]), travel
-        raise PlanningError(" / ".join(dict.fromkeys(why)))
+                else:
+                    why.append(f"no room for the fingers beyond its end ({hit})")
+        if not out:
+            raise PlanningError(" / ".join(dict.fromkeys(why)))
+        return out
+
+    def _gap_along(self, T: pin.SE3, d: np.ndarray, body, reach: float) -> float:
+        """How far (m) the hand and fingers at TCP pose ``T`` move along the horizontal unit
+        ``d`` before one of their geometries meets ``body`` (an obstacle): scanned in 1 mm steps
+        (every part is thicker than that along ``d``) up to ``reach``, then bisected to 0.1 mm;
+        ``reach`` when none meets it by then."""
+        import coal
+
+        gos = self.checker.geom_model.geometryObjects
+        parts = [(gos[k].geometry, M) for k, M in self.checker._tcp_rigid().items()]
+        gb, Mb = body.geometry()
+        tb = coal.Transform3s(Mb.rotation, Mb.translation)
+        req = coal.DistanceRequest()
+
+        def clear(t: float) -> bool:
+            Tt = pin.SE3(T.rotation, T.translation + t * d)
+            return all(coal.distance(g, coal.Transform3s((Tt * M).rotation, (Tt * M).translation), gb, tb, req,
+                                     coal.DistanceResult()) > 0 for g, M in parts)
+
+        lo = 0.0
+        for hi in np.arange(0.001, reach + 1e-9, 0.001):
+            if not clear(hi):
+                while hi - lo > 1e-4:
+                    mid = 0.5 * (lo + hi)
+                    lo, hi = (mid, hi) if clear(mid) else (lo, mid)
+                return float(lo)
+            lo = float(hi)
+        return float(reach)
 
     def _check_region(self, det, d: np.ndarray, distance: float) -> None:
         """PlanningError when the tuber's grasp point, pushed ``distance`` (m) along ``d``,

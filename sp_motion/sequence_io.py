@@ -77,7 +77,7 @@ class SequenceSegment:
                 "t_end": float(self.t_end)}
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # compared by value below (arrays), not hashable
 class SequencePush:
     """A skipped tuber's singulation push (see :class:`sp_motion.push.PushPlan`): ``kind``,
     the ``neighbour`` it was pushed away from (detection index), the horizontal unit
@@ -339,9 +339,14 @@ def _read_push(r, d, ctx: str) -> SequencePush | None:
     kind = r.key(d, "kind", ctx + ".")
     if kind not in PUSH_KINDS:
         r.fail(f"{ctx}.kind is {_short(kind)}, expected one of {', '.join(PUSH_KINDS)}")
+    direction = r.array(r.key(d, "direction", ctx + "."), f"{ctx}.direction", (3,))
+    if abs(float(np.linalg.norm(direction)) - 1.0) > 1e-6 or abs(float(direction[2])) > 1e-6:
+        r.fail(f"{ctx}.direction must be a horizontal unit vector, got {_floats(direction)}")
+    distance = r.number(r.key(d, "distance", ctx + "."), f"{ctx}.distance")
+    if distance <= 0:
+        r.fail(f"{ctx}.distance must be positive, got {distance}")
     return SequencePush(kind=kind, neighbour=r.integer(r.key(d, "neighbour", ctx + "."), f"{ctx}.neighbour", 0),
-                        direction=r.array(r.key(d, "direction", ctx + "."), f"{ctx}.direction", (3,)),
-                        distance=r.number(r.key(d, "distance", ctx + "."), f"{ctx}.distance"),
+                        direction=direction, distance=distance,
                         start=r.array(r.key(d, "start", ctx + "."), f"{ctx}.start", (3,)),
                         end=r.array(r.key(d, "end", ctx + "."), f"{ctx}.end", (3,)))
 

@@ -265,6 +265,11 @@ def test_a_sequence_with_a_push_is_written_and_read_back(alone, tmp_path):
     bad.write_text(json.dumps(doc))
     with pytest.raises(InputError, match=r"picks\[0\]\.push\.kind is 'sideways', expected one of across, along"):
         read_sequence_json(bad)
+    doc["picks"][0]["push"]["kind"] = "across"
+    doc["picks"][0]["push"]["direction"] = [0.0, 0.0, 1.0]
+    bad.write_text(json.dumps(doc))
+    with pytest.raises(InputError, match=r"picks\[0\]\.push\.direction must be a horizontal unit vector"):
+        read_sequence_json(bad)
     del doc["picks"][0]["push"]  # a file written before pushes: none
     bad.write_text(json.dumps(doc))
     assert read_sequence_json(bad).picks[0].push is None
@@ -310,12 +315,16 @@ def test_a_tuber_with_no_room_beside_it_is_pushed_along_its_axis_past_its_neighb
     assert push is not None and push.kind == "along", rec.reason
     a = np.array([ob.axis[0], ob.axis[1], 0.0]) / np.linalg.norm(ob.axis[:2])
     assert abs(push.direction @ a) == pytest.approx(1.0) and abs(push.direction[2]) < 1e-12
-    # far enough: a grasp point slid as far as the planner slides lies along_clear past the
-    # neighbour's body (projections of the two capsules, computed here)
-    slide = min(max(abs(s) for s in planner.plan_config.slide_offsets_m), 0.3 * det.length_m)
+    # far enough: the farthest slid grasp point the planner will try (its candidates, from the
+    # detection's grasp point) lies along_clear past the neighbour's body (projections of the
+    # two capsules, computed here)
+    from sp_motion.targets import grasp_candidates
+
+    slide = max(abs(c.slide) for c in grasp_candidates(det.grasp, slide_offsets=planner.plan_config.slide_offsets_m))
     moved = dataclasses.replace(ob, centre=ob.centre + push.distance * push.direction)
     nb_reach = float((nb.centre - ob.centre) @ push.direction) + _ends(nb, push.direction)
-    assert push.distance + slide >= nb_reach + pc.along_clear - 1e-9
+    for origin in (ob.centre, det.grasp.point):
+        assert float((origin - ob.centre) @ push.direction) + push.distance + slide >= nb_reach + pc.along_clear - 1e-9
     assert push.distance <= pc.along_max_distance
     # pushed, it never comes nearer the neighbour (coal on the bodies, every 5 mm)
     for s in np.linspace(0.0, push.distance, 12):
@@ -344,6 +353,19 @@ def test_a_tuber_with_no_room_beside_it_is_pushed_along_its_axis_past_its_neighb
     home = next(sg for sg in sp.trajectory.segments if sg.name == "home")
     Qh = sp.trajectory.sample(np.arange(home.t_start, home.t_end, 1e-3))[0]
     assert min(_min_distance(robot, qk, moved) for qk in Qh) >= 0.0
+    # at the push's end the gripper has just crossed the body's padding into it (where the
+    # tuber itself is): in contact with the body where it was pushed to, no deeper
+    from perception.obstacles import EDGE_PAD_M, POINT_TOLERANCE_M
+
+    depth_in = -_min_distance(robot, q(seg["push"].t_end), moved)
+    assert EDGE_PAD_M + POINT_TOLERANCE_M - 1.5e-3 <= depth_in <= EDGE_PAD_M + POINT_TOLERANCE_M + 1.5e-3, depth_in
+    # and pushed there, the planner picks it (a slid grasp beside the neighbour's end)
+    shift = push.distance * push.direction
+    det2 = dataclasses.replace(det, point_base=det.point_base + shift,
+                               grasp=dataclasses.replace(det.grasp, point=det.grasp.point + shift))
+    again = SequencePlanner("fr3", "fr3_bed", SequenceConfig(retry_skipped=False))
+    rec2 = again.plan([det2, _neighbour_detection(det)], obstacles=[moved, nb]).picks[0]
+    assert rec2.status == "picked" and rec2.plan.candidate.slide != 0.0, rec2.reason
 
 
 def test_no_push_along_when_it_is_off_or_would_have_to_go_too_far(alone):
@@ -354,3 +376,15 @@ def test_no_push_along_when_it_is_off_or_would_have_to_go_too_far(alone):
     _, sp = _plan(det, [ob, _beside(ob, -0.002, -0.04)])  # the neighbour 4 cm longer
     rec = sp.picks[0]
     assert rec.push is None and "along: it would have to be pushed" in rec.reason, rec.reason
+
+
+def test_a_push_along_is_written_and_read_back(alone, tmp_path):
+    from sp_motion.sequence_io import read_sequence_json
+
+    det, ob = _level_in_the_middle(*alone)
+    _, sp = _plan(det, [ob, _beside(ob, -0.002, 0.0)])
+    push = sp.picks[0].push
+    assert push is not None and push.kind == "along"
+    back = read_sequence_json(sp.to_json(tmp_path / "s.json")).picks[0].push
+    assert back.kind == "along" and back.distance == push.distance
+    assert np.array_equal(back.direction, push.direction) and np.array_equal(back.end, push.end.translation)

@@ -157,7 +157,7 @@ def test_a_push_along_its_axis_slides_a_tuber_past_its_neighbour_in_physics():
     a, b = ex.index(w.t_touch), ex.index(w.t_end)
     rel = ex.positions[a:b + 1, w.k] - ex.positions[a, w.k]
     along = rel[:, :2] @ w.rec.push.direction[:2]
-    assert along[-1] >= 0.7 * w.rec.push.distance, (along[-1], w.rec.push.distance)
+    assert 0.7 * w.rec.push.distance <= along[-1] <= w.rec.push.distance + 0.01, (along[-1], w.rec.push.distance)
     assert np.abs(rel[:, 2]).max() < 0.01
     others = [k for k, body in enumerate(cm.bodies) if body.kind == "tuber" and k != w.k]
     assert np.linalg.norm(ex.positions[b, others, :2] - ex.positions[a, others, :2], axis=1).max() < 0.01
