@@ -21,8 +21,8 @@ tops), the tuber is pushed **along** its own axis instead, from its end (``PushC
             or a fingertip's half height below the axis there, whichever is higher
   push      a straight horizontal TCP line along the axis, far enough that the part of the tuber
             that then sticks out past the neighbour's end carries a grasp point the planner's
-            slide offsets reach (:func:`along_distance`): the tuber slides lengthwise past its
-            neighbour, which neither finger comes near
+            slide offsets reach from the detection's grasp point (:func:`along_distance`): the
+            tuber slides lengthwise past its neighbour, which neither finger comes near
   retreat   straight back up
 
 The gripper may touch the pushed tuber during the push and the retreat only; the approach keeps
@@ -83,8 +83,8 @@ class PushConfig(ConfigModel):
     ``min_distance``) that keeps it is made.
     ``along``: where no push across is possible, push the tuber along its axis from one end
     (see the module docstring), by :func:`along_distance` with ``along_clear`` (m: how far
-    past the neighbour's body end the grasp point must then lie; the fingertips are 17.6 mm
-    wide along the axis), at most ``along_max_distance`` (m).
+    past the neighbour's body end the farthest slid grasp point must then lie; the fingertips
+    are 17.6 mm wide along the axis: half of that and 6 mm), at most ``along_max_distance`` (m).
     """
 
     what = "push config"
@@ -103,7 +103,7 @@ class PushConfig(ConfigModel):
     span: Annotated[float, Field(ge=0.0, le=1.0)] = 1.0
     pad: Positive = 0.02
     along: bool = True
-    along_clear: NonNegative = 0.025
+    along_clear: NonNegative = 0.015
     along_max_distance: Positive = 0.12
 
 

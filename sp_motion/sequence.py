@@ -980,16 +980,16 @@ class SequencePlanner:
                          if abs(float(x)) <= MAX_SLIDE_FRACTION * length + 1e-12), default=0.0)
         slide_max *= float(np.linalg.norm(target.axis[:2]) / np.linalg.norm(target.axis))
         # the slides start from the detection's grasp point, which need not be the body's middle
-        origins = [target] + ([dataclasses.replace(target, centre=np.asarray(det.grasp.point, dtype=float))]
-                              if getattr(det, "grasp", None) is not None else [])
+        origin = target if getattr(det, "grasp", None) is None else \
+            dataclasses.replace(target, centre=np.asarray(det.grasp.point, dtype=float))
         _, depth, outer = self._fingertip_box()
         r = float(target.radius)
         # the fingertips' lowest point clear of the ground by the margin the push lines keep
         z_low = float(self.cell.ground_z) + self.plan_config.collision_margin + 0.002
         why: list[str] = []
         out = []
-        pushes = sorted(((max(along_distance(o, neighbour, v, slide_max, pc.along_clear) for o in origins), v)
-                         for v in (a, -a)), key=lambda x: x[0])
+        pushes = sorted(((along_distance(origin, neighbour, v, slide_max, pc.along_clear), v) for v in (a, -a)),
+                        key=lambda x: x[0])
         for distance, d in pushes:
             if distance <= 0:
                 why.append(f"a grasp point slid {slide_max * 100:.0f} cm already lies past tuber {j}'s end: "

@@ -323,8 +323,8 @@ def test_a_tuber_with_no_room_beside_it_is_pushed_along_its_axis_past_its_neighb
     slide = max(abs(c.slide) for c in grasp_candidates(det.grasp, slide_offsets=planner.plan_config.slide_offsets_m))
     moved = dataclasses.replace(ob, centre=ob.centre + push.distance * push.direction)
     nb_reach = float((nb.centre - ob.centre) @ push.direction) + _ends(nb, push.direction)
-    for origin in (ob.centre, det.grasp.point):
-        assert float((origin - ob.centre) @ push.direction) + push.distance + slide >= nb_reach + pc.along_clear - 1e-9
+    start = float((det.grasp.point - ob.centre) @ push.direction)
+    assert start + push.distance + slide >= nb_reach + pc.along_clear - 1e-9
     assert push.distance <= pc.along_max_distance
     # pushed, it never comes nearer the neighbour (coal on the bodies, every 5 mm)
     for s in np.linspace(0.0, push.distance, 12):
@@ -373,7 +373,7 @@ def test_no_push_along_when_it_is_off_or_would_have_to_go_too_far(alone):
     _, sp = _plan(det, [ob, _beside(ob, -0.002, 0.0)], push=PushConfig(along=False))
     rec = sp.picks[0]
     assert rec.push is None and "no push: no room for a fingertip" in rec.reason, rec.reason
-    _, sp = _plan(det, [ob, _beside(ob, -0.002, -0.04)])  # the neighbour 4 cm longer
+    _, sp = _plan(det, [ob, _beside(ob, -0.002, -0.08)])  # the neighbour 8 cm longer
     rec = sp.picks[0]
     assert rec.push is None and "along: it would have to be pushed" in rec.reason, rec.reason
 
