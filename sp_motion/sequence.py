@@ -920,6 +920,7 @@ class SequencePlanner:
         # the bodies' round caps may leave a deeper V
         ground = float(self.cell.ground_z)
         z_low = ground + self.plan_config.collision_margin + 0.002
+        searched = False  # whether any place along it left heights between the two bounds
         for u in sorted(np.linspace(-pc.span, pc.span, 9) * (half + 0.5 * r), key=abs):
             p = axis_point(target, u)
             top = math.inf  # the highest point seen of the tuber about here
@@ -931,6 +932,7 @@ class SequencePlanner:
             z = p[2] if not math.isfinite(top) else max(p[2], ground + pc.min_rise * (top - ground))
             z = max(z, z_low)  # the push lines keep the ground margin
             z_max = min(p[2] + pc.max_height * r, top - pc.min_depth * half_width)
+            searched = searched or z <= z_max + 1e-12
             while z <= z_max + 1e-12 and (best is None or z - p[2] < best[0] - 1e-12):
                 above = z - p[2]  # compared across the places along it: lowest on the body wins
                 w = math.sqrt(max(r * r - above * above, 0.0))  # the body's half width there
@@ -940,6 +942,9 @@ class SequencePlanner:
                     best = (above, T)
                     break
                 z += pc.height_step
+        if best is None and not searched:
+            raise PlanningError("a fingertip low enough to meet it would be within the ground margin "
+                                f"({self.plan_config.collision_margin * 1e3:.0f} mm): it lies too low")
         if best is None:
             raise PlanningError(f"no room for a fingertip between it and tuber {j} low enough to "
                                 f"meet it ({pc.min_depth:g} of its half width below its top)")

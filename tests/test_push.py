@@ -388,3 +388,16 @@ def test_a_push_along_is_written_and_read_back(alone, tmp_path):
     back = read_sequence_json(sp.to_json(tmp_path / "s.json")).picks[0].push
     assert back.kind == "along" and back.distance == push.distance
     assert np.array_equal(back.direction, push.direction) and np.array_equal(back.end, push.end.translation)
+
+
+def test_a_tuber_too_low_for_a_push_across_is_refused_for_that_reason(alone):
+    """A fingertip that would meet a flat tuber (its body's top 11 mm up) would come within the
+    1 cm the push lines keep from the ground: refused, naming that, not the V."""
+    det, ob = _level_in_the_middle(*alone)
+    flat = dataclasses.replace(ob, centre=np.array([ob.centre[0], ob.centre[1], 0.002]), radius=0.009)
+    big = _beside(ob, 0.0, 0.0)  # a tuber as thick as the demo one against it
+    big = dataclasses.replace(big, centre=flat.centre + _side(flat) * (flat.radius + ob.radius + 0.002)
+                              + np.array([0.0, 0.0, ob.radius - flat.centre[2]]))
+    _, sp = _plan(det, [flat, big], push=PushConfig(along=False))
+    rec = sp.picks[0]
+    assert rec.push is None and "within the ground margin (10 mm): it lies too low" in rec.reason, rec.reason
