@@ -160,10 +160,9 @@ def push_direction(target, p_target: np.ndarray, p_neighbour: np.ndarray) -> np.
     """The horizontal unit vector across ``target``'s axis pointing away from the neighbour,
     given the nearest points of the two axes (:func:`axis_points`); None when the axis is
     (nearly) vertical."""
-    a = np.array([target.axis[0], target.axis[1], 0.0])
-    if np.linalg.norm(a) < 1e-6:
+    a = horizontal_axis(target)
+    if a is None:
         return None
-    a /= np.linalg.norm(a)
     n = np.array([-a[1], a[0], 0.0])
     away = np.asarray(p_target) - np.asarray(p_neighbour)
     if abs(float(n @ away)) < 1e-9:  # the axes cross: from the centres
@@ -204,8 +203,9 @@ def body_reach(body, origin: np.ndarray, direction: np.ndarray) -> float:
     return float(np.max((np.asarray(body.points, dtype=float) - o) @ v))
 
 
-def along_distance(target, neighbour, direction: np.ndarray, slide_max: float, clear: float) -> float:
-    """How far (m) to push the capsule ``target`` along ``direction`` (its horizontal axis, one
-    way) so that a grasp point ``slide_max`` (m) from its middle that way lies ``clear`` (m) past
-    the farthest point of ``neighbour``'s body that way; ≤ 0 when it already does."""
-    return body_reach(neighbour, target.centre, direction) + float(clear) - float(slide_max)
+def along_distance(origin: np.ndarray, neighbour, direction: np.ndarray, slide_max: float, clear: float) -> float:
+    """How far (m) to push a tuber along ``direction`` (its horizontal axis, one way) so that a
+    grasp point ``slide_max`` (m, horizontally) that way from ``origin`` (world: where its slides
+    start, its grasp point) lies ``clear`` (m) past the farthest point of ``neighbour``'s body
+    that way; ≤ 0 when it already does."""
+    return body_reach(neighbour, origin, direction) + float(clear) - float(slide_max)

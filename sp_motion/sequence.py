@@ -23,7 +23,6 @@ has changed by then); every tuber ends ``picked`` or ``skipped``.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -972,21 +971,18 @@ class SequencePlanner:
         distance, fingertip above the axis at the end, TCP travel); PlanningError when none."""
         from perception.obstacles import EDGE_PAD_M, POINT_TOLERANCE_M
 
-        from .targets import MAX_SLIDE_FRACTION
+        from .targets import slide_distances
 
         pc: PushConfig = self.config.push
         a = horizontal_axis(target)
         if a is None:
             raise PlanningError("the tuber's axis is vertical")
         length = float(getattr(det, "length_m", None) or target.length)
-        # the farthest slide the planner will try (grasp_candidates keeps offsets within
-        # MAX_SLIDE_FRACTION of the length), as far as it goes horizontally
-        slide_max = max((abs(float(x)) for x in self.plan_config.slide_offsets_m
-                         if abs(float(x)) <= MAX_SLIDE_FRACTION * length + 1e-12), default=0.0)
+        # the farthest slide the planner will try, as far as it goes horizontally
+        slide_max = max((abs(x) for x in slide_distances(self.plan_config.slide_offsets_m, length)), default=0.0)
         slide_max *= float(np.linalg.norm(target.axis[:2]) / np.linalg.norm(target.axis))
         # the slides start from the detection's grasp point, which need not be the body's middle
-        origin = target if getattr(det, "grasp", None) is None else \
-            dataclasses.replace(target, centre=np.asarray(det.grasp.point, dtype=float))
+        origin = target.centre if getattr(det, "grasp", None) is None else np.asarray(det.grasp.point, dtype=float)
         _, depth, outer = self._fingertip_box()
         r = float(target.radius)
         # the fingertips' lowest point clear of the ground by the margin the push lines keep

@@ -135,6 +135,14 @@ class GraspCandidate:
 MAX_SLIDE_FRACTION = 0.3
 
 
+def slide_distances(slide_offsets, length: float | None) -> list[float]:
+    """The non-zero ``slide_offsets`` (m along the object axis) a grasp of an object ``length``
+    m long is tried at: those within ``MAX_SLIDE_FRACTION`` of its length from its middle (none
+    when the length is unknown)."""
+    limit = MAX_SLIDE_FRACTION * length if length else 0.0
+    return [float(s) for s in slide_offsets if 1e-12 < abs(float(s)) <= limit + 1e-12]
+
+
 def closing_extent(width: float, length: float | None, yaw: float, pad_width: float = 0.0,
                    offset: float = 0.0) -> float:
     """How wide (m) the fingers must open around an elongated object: flat fingertips
@@ -191,8 +199,7 @@ def grasp_candidates(grasp: Grasp, *, approach_mode: ApproachMode = "top_down", 
     offsets = [(0.0, 0.0, 0)]
     offsets += [(float(t), 0.0, 1) for t in tilt_offsets if abs(float(t)) > 1e-12]
     offsets += [(0.0, float(y), 2) for y in yaw_offsets if abs(float(y)) > 1e-12]
-    limit = MAX_SLIDE_FRACTION * grasp.length if grasp.length else 0.0
-    slides = [float(s) for s in slide_offsets if 1e-12 < abs(float(s)) <= limit + 1e-12]
+    slides = slide_distances(slide_offsets, grasp.length)
     dist = sorted({round(abs(s), 9) for s in slides})
     points = [(0.0, 0)] + [(s, 3 + dist.index(round(abs(s), 9))) for s in slides]
     out: list[GraspCandidate] = []
