@@ -65,8 +65,8 @@ MIN_VISIBLE_FRACTION = 0.5
 REASON_CHARS = 40
 #: A second count of the graspable tubers: those that leave the open gripper at least this much
 #: (m) to spare. "Graspable" counts every tuber up to the opening itself; on the 50 default
-#: scenes 8 of the 29 it did not plan were 78-80 mm wide for the 80 mm Franka hand (measured
-#: 80-81 mm: "object width exceeds the gripper's max opening"), which no real grasp takes.
+#: scenes 7 of the 29 it did not plan were single tubers 78-80 mm wide for the 80 mm Franka hand
+#: (measured 80-88 mm: "object width exceeds the gripper's max opening"), which no real grasp takes.
 SPARE_M = 0.005
 SPARE_KEY = "graspable, in pick region, >= 5 mm to spare in the opening"
 
