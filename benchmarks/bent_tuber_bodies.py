@@ -1,18 +1,20 @@
-"""How well one straight capsule bounds a bent tuber, against two capsules (a measurement for the
-next step of the obstacle model; nothing in the library uses two yet).
+"""How well one straight capsule bounds a bent tuber, against two capsules and against the hull of
+three (``perception.obstacles.fit_bent_body``: what ``tuber_obstacle(shape="auto")`` builds for
+a bent tuber, the sequence's default body).
 
 On the physics trials' settled scenes (``sp_motion.sim.trial.settled_scene``, the trials'
 perception with ``detect_method="centroid-thickest"``), every detection whose centroid lies off
 its outline (a bent tuber: ``Detection.method == "thickest"``) gets its deprojected points
-fitted (``perception.obstacles.fit_capsule``, the soil plane of the frame) once as one capsule —
-what ``tuber_obstacle`` builds today — and once as two, the points split at their median along
-the tuber's axis. Both are compared with the tuber's ground-truth mesh in the physics (its
-vertices above the soil, posed by MuJoCo): volume (cm³) and the fraction of those vertices
-inside. On trial seeds 40-119 (17 bent tubers; AMD EPYC, 2 cores) the one capsule of a 45-50
-mm wide bent tuber has a radius of 62-86 mm (it grows by the bend's sagitta) and blocks the picks
-of its neighbours; two capsules take a median 0.36 of its volume and hold at least as many of the
-real vertices (median 0.90 against 0.88, lowest 0.77 against 0.72: neither holds all of a bent
-tuber, whose underside the camera does not see).
+fitted (the soil plane of the frame) as one capsule (``fit_capsule``), as two (the points split
+at their median along the tuber's axis) and as the hull of three. Each is compared with the
+tuber's ground-truth mesh in the physics (its vertices above the soil, posed by MuJoCo): volume
+(cm³), the fraction of those vertices inside, and the body's top against the mesh's. On trial
+seeds 40-119 (17 bent tubers; AMD EPYC, 2 cores) the one capsule of a 45-50 mm wide bent tuber
+has a radius of 62-86 mm (it grows by the bend's sagitta), its top 35-60 mm above the mesh's,
+and blocks the picks of its neighbours; two capsules take a median 0.36 of its volume and hold
+as many of the real vertices (median 0.90 against 0.88); the hull of three takes 0.4, holds
+0.97 (lowest 0.80), and its top is a median 15 mm (at most 42 mm) above the mesh's. None holds
+all of every bent tuber: the camera does not see its underside.
 
 Run: ``.venv/bin/python benchmarks/bent_tuber_bodies.py [--seeds 40:120]``.
 """
@@ -41,8 +43,10 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     lo, hi = (int(x) for x in a.seeds.split(":"))
 
+    from scipy.spatial import ConvexHull
+
     from perception.camera import Camera
-    from perception.obstacles import fit_capsule, fit_soil_plane, tuber_points
+    from perception.obstacles import fit_bent_body, fit_capsule, fit_soil_plane, tuber_points
     from sp_motion.cell import load_cell
     from sp_motion.pipeline import perceive
     from sp_motion.robot import load_robot
@@ -51,8 +55,9 @@ def main(argv=None) -> int:
     cfg = TrialConfig(detect_method="centroid-thickest")
     cell, robot = load_cell(cfg.cell), load_robot(cfg.robot)
     rows = []
-    print("| seed | detection | gt tuber | one capsule: r mm, cm³, vertices inside | two capsules: r mm, cm³, inside |")
-    print("|---|---|---|---|---|")
+    print("| seed | detection | gt tuber | one capsule: r mm, cm³, vertices inside, top mm | two capsules: r mm, "
+          "cm³, inside | their hull (shape=auto): cm³, inside, top mm | mesh top mm |")
+    print("|---|---|---|---|---|---|---|")
     for seed in range(lo, hi):
         _, cm, scene = settled_scene(seed, cfg, cell, robot)
         camera = Camera.from_dict(scene.camera)
@@ -81,15 +86,25 @@ def main(argv=None) -> int:
             for part in parts:
                 held |= _inside(gt, *part)
             two = ([q[3] for q in parts], sum(_volume(q[2], q[3]) for q in parts), float(held.mean()))
-            rows.append((one, two))
-            print(f"| {seed} | {i} | {to_gt.get(i)} | {one[0] * 1e3:.0f}, {one[1] * 1e6:.0f}, {one[2]:.2f} | "
-                  f"{'/'.join(f'{x * 1e3:.0f}' for x in two[0])}, {two[1] * 1e6:.0f}, {two[2]:.2f} |")
+            H = fit_bent_body(P, d.axis_base, d.width_m, plane)  # what shape="auto" builds
+            hull = ConvexHull(H)
+            inside = np.all(gt @ hull.equations[:, :3].T + hull.equations[:, 3] <= 0, axis=1)
+            top_one = float(c[2] + abs(ax[2]) * length / 2 + r)
+            three = (hull.volume, float(inside.mean()), float(H[:, 2].max()))
+            rows.append((one, two, three))
+            print(f"| {seed} | {i} | {to_gt.get(i)} | {one[0] * 1e3:.0f}, {one[1] * 1e6:.0f}, {one[2]:.2f}, "
+                  f"{top_one * 1e3:.0f} | {'/'.join(f'{x * 1e3:.0f}' for x in two[0])}, {two[1] * 1e6:.0f}, "
+                  f"{two[2]:.2f} | {three[0] * 1e6:.0f}, {three[1]:.2f}, {three[2] * 1e3:.0f} | "
+                  f"{float(gt[:, 2].max()) * 1e3:.0f} |")
     print(f"\n{machine_line()}")
     if rows:
-        ratio = np.median([t[1] / o[1] for o, t in rows])
-        print(f"{len(rows)} bent tubers: volume two / one median {ratio:.2f}; vertices inside median "
-              f"{np.median([o[2] for o, _ in rows]):.2f} (one) / {np.median([t[2] for _, t in rows]):.2f} (two), "
-              f"lowest {min(o[2] for o, _ in rows):.2f} / {min(t[2] for _, t in rows):.2f}")
+        ratio = np.median([t[1] / o[1] for o, t, _ in rows])
+        hratio = np.median([h[0] / o[1] for o, _, h in rows])
+        print(f"{len(rows)} bent tubers: volume two / one median {ratio:.2f}, their hull / one {hratio:.2f}; "
+              f"vertices inside median {np.median([o[2] for o, _, _ in rows]):.2f} (one) / "
+              f"{np.median([t[2] for _, t, _ in rows]):.2f} (two) / {np.median([h[1] for _, _, h in rows]):.2f} "
+              f"(hull), lowest {min(o[2] for o, _, _ in rows):.2f} / {min(t[2] for _, t, _ in rows):.2f} / "
+              f"{min(h[1] for _, _, h in rows):.2f}")
     return 0
 
 

@@ -350,6 +350,8 @@ def main(argv=None) -> int:
     ap.add_argument("--rate", type=float, default=1000.0, help="dense check sample rate (Hz)")
     ap.add_argument("--match-radius", type=float, default=0.03)
     ap.add_argument("--json", type=Path, default=None, help="also write per-scene results here")
+    ap.add_argument("--tuber-body", choices=("capsule", "auto"), default=None,
+                    help="SequenceConfig.tuber_body (default: the library's)")
     a = ap.parse_args(argv)
 
     from perception.scenes.io import load_scene
@@ -357,8 +359,10 @@ def main(argv=None) -> int:
     from sp_motion.errors import SpMotionError
     from sp_motion.pipeline import perceive
     from sp_motion.robot import load_robot
-    from sp_motion.sequence import plan_sequence
+    from sp_motion.sequence import SequenceConfig, plan_sequence
     from sp_motion.validate import validate_trajectory
+
+    seq_config = SequenceConfig() if a.tuber_body is None else SequenceConfig(tuber_body=a.tuber_body)
 
     t_gen = time.perf_counter()
     folder, stems = scenes(a.data, a.scenes, a.seed)
@@ -390,7 +394,7 @@ def main(argv=None) -> int:
         n_dets += len(dets)
         t0 = time.perf_counter()
         try:
-            sp = plan_sequence(robot, result, cell, depth=data.depth_m)
+            sp = plan_sequence(robot, result, cell, depth=data.depth_m, config=seq_config)
         except SpMotionError as exc:
             scene_errors.append(f"{stem}: {type(exc).__name__}: {str(exc)[:120]}")
             sp = None

@@ -34,6 +34,15 @@ against the ground-truth meshes' vertices above the soil (below z = 0 is the gro
   above-soil hull, but holds only 0.60-0.88 of the vertices (the flanks below the silhouette
   and the tips are not seen) — it would need padding to be conservative.
 
+**Bent tubers** (``shape="auto"``, :func:`fit_bent_body`): the straight capsule of a strongly
+bent tuber grows by the bend's sagitta in every direction, upwards too, and hides the way down
+beside its neighbours. "auto" fits one capsule to each third of the points along the axis and
+takes the convex hull of the three when it is at most ``BENT_VOLUME_RATIO`` of the one capsule's
+volume — never for a straight tuber (there the three short capsules' hull is 0.9-2x the one).
+On 17 bent tubers of the physics trials' settled scenes: a median 0.4 of the volume, its top
+15 mm (at most 42 mm) above the mesh's against 35-60 mm for the capsule, and more of the mesh
+inside (median 0.97 of its vertices against 0.88).
+
 Soil plane: within 0.2 mm of z = 0 over the bed (RMS of the inliers 1.0-1.6 mm, the sensor
 noise). Every stone / clod >= 15 mm high and visible was inside a clutter hull (within 5 mm).
 Cost on 2 cores: tubers 30-160 ms per frame, clutter 40-380 ms (all pixels deprojected).
@@ -72,10 +81,17 @@ EDGE_PAD_M = 0.003
 #: follow the depth noise, σ ≈ 1.5 mm at 0.7 m, up by 2–3 σ).
 TOP_PERCENTILE = 97
 
+#: ``shape="auto"`` takes the hull of two capsules for a tuber when that hull's volume is at most
+#: this fraction of the one capsule's (a bent tuber: see :func:`fit_bent_body`).
+BENT_VOLUME_RATIO = 0.7
+
 Kind = Literal["tuber", "stone", "clod", "clutter"]
 Shape = Literal["capsule", "hull"]
+#: What :func:`tuber_obstacle` may be asked to build: an :class:`Obstacle` shape, or "auto".
+BodyShape = Literal["capsule", "hull", "auto"]
 KINDS = ("tuber", "stone", "clod", "clutter")
 SHAPES = ("capsule", "hull")
+BODY_SHAPES = ("capsule", "hull", "auto")
 
 
 def _vec(v: Any, n: int, what: str) -> np.ndarray:
@@ -172,6 +188,18 @@ class Obstacle:
 
         hull = ConvexHull(self.points)
         return np.all(P @ hull.equations[:, :3].T + hull.equations[:, 3] <= tol, axis=1)
+
+    def gap(self, points: np.ndarray) -> np.ndarray:
+        """Signed distance (N,) of base-frame points from the body's surface (m, < 0 inside): exact
+        for a capsule; for a hull the largest of the distances to its face planes — exact inside,
+        a lower bound outside (near an edge or a vertex the point is farther than that)."""
+        P = np.asarray(points, dtype=float).reshape(-1, 3)
+        if self.shape == "capsule":
+            return self.distance_to_axis(P) - self.radius
+        from scipy.spatial import ConvexHull
+
+        eq = ConvexHull(self.points).equations
+        return np.max(P @ eq[:, :3].T + eq[:, 3], axis=1)
 
     def distance_to_axis(self, points: np.ndarray) -> np.ndarray:
         """Distance (N,) of points from a capsule's axis segment."""
@@ -454,6 +482,66 @@ def fit_capsule(points: np.ndarray, axis: np.ndarray | None = None, width: float
     return centre, a, 2 * half, r + pad + float(inflate)
 
 
+def _sphere_cover(n: int = 64) -> np.ndarray:
+    """Points (n, 3) whose convex hull holds the unit sphere: a Fibonacci sphere pushed out by
+    its hull's inradius (every face plane at distance >= 1 from the centre)."""
+    from scipy.spatial import ConvexHull
+
+    k = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * k / n
+    phi = np.pi * (1.0 + 5 ** 0.5) * k
+    r = np.sqrt(1.0 - z * z)
+    U = np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
+    inradius = float(np.min(-ConvexHull(U).equations[:, 3]))
+    return U / inradius
+
+
+_SPHERE = _sphere_cover()
+
+
+def capsules_hull_points(capsules) -> np.ndarray:
+    """Points whose convex hull holds every capsule ``(centre, axis, length, radius)``: a
+    capsule is the hull of the two spheres at its segment's ends, and each sphere is held by
+    the hull of :func:`_sphere_cover`'s points scaled to it (its vertices 6.1 % of the radius out)."""
+    out = []
+    for c, a, length, r in capsules:
+        for e in (-0.5, 0.5):
+            out.append(np.asarray(c) + e * float(length) * np.asarray(a) + float(r) * _SPHERE)
+    return np.concatenate(out)
+
+
+def fit_bent_body(points: np.ndarray, axis: np.ndarray | None, width: float | None,
+                  plane: SoilPlane | None, inflate: float = 0.0, parts: int = 3) -> np.ndarray | None:
+    """Hull points (base frame) of a bent tuber's body: one conservative capsule
+    (:func:`fit_capsule`) per ``parts`` equal shares of its points along ``axis``, and the hull
+    of them (:func:`capsules_hull_points`); None when a share has too few points.
+
+    Why: one straight capsule around a bent tuber grows by the bend's sagitta in every
+    direction — upwards too, where it hides the fingertips' way down beside the neighbours (on
+    the physics trials' scenes a 45-50 mm wide bent tuber got a radius of 62-86 mm, its top
+    35-60 mm above the tuber's). Each share is nearly straight, so its capsule stays about as
+    thick as the tuber; their hull fills the inside of the bend but keeps the height. On those
+    17 bent tubers (``benchmarks/bent_tuber_bodies.py``) the hull of three takes a median 0.4 of
+    the one capsule's volume, its top a median 15 mm (at most 42) above the mesh's, and holds
+    more of the mesh (median 0.97 of its vertices against 0.88); two shares: top up to 85 mm
+    above. A hull and not the capsules themselves: every stage already handles a hull body
+    (collision, carrying, stacking in the crate, files, viewer) as one convex object."""
+    P = np.asarray(points, dtype=float).reshape(-1, 3)
+    if axis is None or not np.all(np.isfinite(axis)) or np.linalg.norm(axis) < 1e-9:
+        Q = P - P.mean(axis=0)
+        axis = np.linalg.eigh(Q.T @ Q)[1][:, 2]
+    s = (P - P.mean(axis=0)) @ (np.asarray(axis, dtype=float) / np.linalg.norm(axis))
+    edges = np.quantile(s, np.linspace(0.0, 1.0, int(parts) + 1))
+    shares = [(s >= lo) & (s <= hi) for lo, hi in zip(edges[:-1], edges[1:])]
+    if min(int(h.sum()) for h in shares) < 10:
+        return None
+    return capsules_hull_points([fit_capsule(P[h], width=width, plane=plane, inflate=inflate) for h in shares])
+
+
+def _capsule_volume(length: float, r: float) -> float:
+    return float(np.pi * r * r * length + 4.0 / 3.0 * np.pi * r ** 3)
+
+
 def fit_hull_points(points: np.ndarray, plane: SoilPlane | None, inflate: float = 0.0) -> np.ndarray:
     """Points of a hull body: the given points and their projection onto the soil plane
     (z = 0 when ``plane`` is None), pushed ``inflate`` outward from their centroid."""
@@ -476,9 +564,11 @@ def fit_hull_points(points: np.ndarray, plane: SoilPlane | None, inflate: float 
 
 
 def tuber_obstacle(det, camera: Camera, depth: np.ndarray, index: int | None = None, inflate: float = 0.0,
-                   *, shape: Shape = "capsule", plane: SoilPlane | None = None,
+                   *, shape: BodyShape = "capsule", plane: SoilPlane | None = None,
                    name: str | None = None) -> Obstacle:
-    """The obstacle of one detected tuber (base frame): a capsule (default) or a hull.
+    """The obstacle of one detected tuber (base frame): a capsule (default), a hull of its
+    points, or ("auto") the capsule unless the hull of two capsules (:func:`fit_bent_body`)
+    takes at most ``BENT_VOLUME_RATIO`` of its volume (a bent tuber), which is then a hull.
 
     ``depth``: the frame's depth (raw integer units or float metres). ``index`` is its index in
     ``DetectionResult.detections`` (the name is ``tuber_<index>`` unless ``name`` is given).
@@ -486,8 +576,8 @@ def tuber_obstacle(det, camera: Camera, depth: np.ndarray, index: int | None = N
     (:func:`fit_soil_plane`): the capsule reaches down to it; the hull is extruded to it
     (default z = 0 for a hull, none for a capsule).
     """
-    if shape not in SHAPES:
-        raise InputError(f"tuber obstacle shape must be one of {', '.join(SHAPES)}, got {shape!r}")
+    if shape not in BODY_SHAPES:
+        raise InputError(f"tuber obstacle shape must be one of {', '.join(BODY_SHAPES)}, got {shape!r}")
     if not (np.isfinite(inflate) and inflate >= 0):
         raise InputError(f"inflate must be a non-negative number, got {inflate}")
     P = tuber_points(det, camera, depth)
@@ -497,11 +587,19 @@ def tuber_obstacle(det, camera: Camera, depth: np.ndarray, index: int | None = N
     if shape == "hull":
         return Obstacle(name, "tuber", "hull", points=fit_hull_points(P, plane, inflate), detection_index=index)
     centre, a, length, r = fit_capsule(P, det.axis_base, det.width_m, plane, inflate=inflate)
+    if shape == "auto":
+        H = fit_bent_body(P, det.axis_base, det.width_m, plane, inflate)
+        if H is not None:
+            from scipy.spatial import ConvexHull
+
+            hull = ConvexHull(H)
+            if hull.volume <= BENT_VOLUME_RATIO * _capsule_volume(length, r):
+                return Obstacle(name, "tuber", "hull", points=H[hull.vertices], detection_index=index)
     return Obstacle(name, "tuber", "capsule", centre=centre, axis=a, length=length, radius=r,
                     detection_index=index)
 
 
-def tuber_obstacles(result, depth: np.ndarray, inflate: float = 0.0, *, shape: Shape = "capsule",
+def tuber_obstacles(result, depth: np.ndarray, inflate: float = 0.0, *, shape: BodyShape = "capsule",
                     plane: SoilPlane | None = None) -> list[Obstacle]:
     """One obstacle per accepted detection (``tuber_<i>``, ``detection_index`` i), in the order
     of ``result.detections``; a detection with too few depth points is left out."""
@@ -628,7 +726,7 @@ def clutter_obstacles(result, depth: np.ndarray, *, min_height: float = 0.01, mi
     return out
 
 
-def scene_obstacles(result, depth: np.ndarray, *, inflate: float = 0.0, shape: Shape = "capsule",
+def scene_obstacles(result, depth: np.ndarray, *, inflate: float = 0.0, shape: BodyShape = "capsule",
                     plane: SoilPlane | None = None, **clutter_kw: Any) -> list[Obstacle]:
     """Tubers (:func:`tuber_obstacles`) then clutter (:func:`clutter_obstacles`, everything
     else above the soil: also the instances without a tuber obstacle), with one soil plane fitted

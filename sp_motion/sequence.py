@@ -62,6 +62,7 @@ ORDER_STRATEGIES: tuple[str, ...] = get_args(OrderStrategy)
 #: What became of a tuber.
 PickStatus = Literal["picked", "skipped"]
 ReleaseAboveWalls = Literal["partly_seen", "always", "never"]
+TuberBody = Literal["capsule", "auto"]
 #: The single-pick parameters :class:`SequencePlanner` uses when it is given no PlanConfig.
 SEQUENCE_PLAN_DEFAULTS: dict[str, Any] = {"yaw_offsets_deg": [25.0, -25.0, 50.0, -50.0],
                                          "slide_offsets_m": [0.02, -0.02, 0.04, -0.04, 0.06, -0.06],
@@ -105,6 +106,10 @@ class SequenceConfig(ConfigModel):
     another away from it (:mod:`sp_motion.push`), to be picked once the camera has looked again;
     off by default because a plan from one image cannot use what the push freed — the
     closed-loop physics trials turn it on.
+    ``tuber_body``: the collision body of each detected tuber built from the depth
+    (:func:`perception.obstacles.tuber_obstacle`): "capsule", or "auto" — the capsule, or for
+    a bent tuber the hull of three capsules along it, which keeps its height (a straight capsule
+    grows by the bend in every direction).
     ``return_home``: end at the cell's home posture. ``transfer``: the
     transfer planner's parameters.
     """
@@ -122,6 +127,7 @@ class SequenceConfig(ConfigModel):
     release_above_walls: ReleaseAboveWalls = "partly_seen"
     release_above_walls_slide: NonNegative | None = 0.05
     push: PushConfig | None = None
+    tuber_body: TuberBody = "auto"
     return_home: bool = True
     transfer: TransferConfig = Field(default_factory=TransferConfig)
 
@@ -587,16 +593,34 @@ class SequencePlanner:
         run beyond it, :class:`perception.obstacles.OpenEnd`, plus 1 cm), each end by at most
         what would make it ``max_tuber_length`` long (so a tuber open at both ends, or a sliver,
         may come out longer: either end may hide the rest; most such bodies then do not fit the
-        crate and are skipped). Each end moves horizontally
-        (keeping its height: the hidden part lies on the soil like the rest), and the radius
-        grows by the old segment's distance from the new one, so the new capsule holds the old."""
+        crate and are skipped). Each end moves horizontally along the tuber's axis (keeping its
+        height: the hidden part lies on the soil like the rest). A capsule's radius grows by the
+        old segment's distance from the new one, so the new capsule holds the old; a hull (a bent
+        tuber) becomes the hull of its points and of their copies moved to either new end — the
+        body swept along the axis, which holds the old one and what may be hidden."""
         import dataclasses
 
         cfg = self.config
-        if obstacle is None or obstacle.shape != "capsule":
+        if obstacle is None:
             return obstacle
-        p0, p1 = obstacle.segment()
-        grow = cfg.max_tuber_length - (obstacle.length + 2 * obstacle.radius)
+        capsule = obstacle.shape == "capsule"
+        axis = obstacle.axis if capsule else getattr(det, "axis_base", None)
+        if axis is None:
+            return obstacle
+        # what is hidden lies on, in or under the soil like the rest: lengthen horizontally
+        h = np.array([axis[0], axis[1], 0.0])
+        if np.linalg.norm(h) < 1e-6:  # standing on end: nothing to lengthen along the soil
+            return obstacle
+        h /= np.linalg.norm(h)
+        if capsule:
+            p0, p1 = obstacle.segment()
+            size = obstacle.length + 2 * obstacle.radius
+        else:
+            P = np.asarray(obstacle.points, dtype=float)
+            s = P @ h
+            p0, p1 = P[np.argmin(s)], P[np.argmax(s)]
+            size = float(s.max() - s.min())
+        grow = cfg.max_tuber_length - size
         if grow <= 0:
             return obstacle
         ext = [0.0, 0.0]  # lengthening at p0, p1 (m)
@@ -607,11 +631,12 @@ class SequencePlanner:
             ext[k] = max(ext[k], grow if e.hidden is None else min(grow, e.hidden + 0.01))
         if not any(ext):
             return obstacle
-        # what is hidden lies on, in or under the soil like the rest: lengthen horizontally
-        h = np.array([obstacle.axis[0], obstacle.axis[1], 0.0])
-        if np.linalg.norm(h) < 1e-6:  # standing on end: nothing to lengthen along the soil
-            return obstacle
-        h /= np.linalg.norm(h)
+        if not capsule:
+            moved = [P] + [P + sign * e * h for sign, e in ((-1.0, ext[0]), (1.0, ext[1])) if e > 0]
+            Q = np.concatenate(moved)
+            from scipy.spatial import ConvexHull
+
+            return dataclasses.replace(obstacle, points=Q[ConvexHull(Q).vertices])
         q0, q1 = p0 - h * ext[0], p1 + h * ext[1]
         d = q1 - q0
         length = float(np.linalg.norm(d))
@@ -628,7 +653,7 @@ class SequencePlanner:
 
         if depth is None or not hasattr(result, "detections"):
             raise InputError("plan_sequence needs obstacles= or the depth image (depth=) to build them")
-        return scene_obstacles(result, depth)
+        return scene_obstacles(result, depth, shape=self.config.tuber_body)
 
     def _setup_scene(self, tubers: dict, others: list) -> None:
         """The checker's scene: the crate (already), every tuber on the bed and the clutter."""
@@ -1195,11 +1220,12 @@ class SequencePlanner:
 
     def _gap_to_points(self, name: str, points: np.ndarray) -> float:
         """Smallest distance (m, < 0 inside) from the scene tuber ``name``'s fitted body to
-        ``points``; -inf when that body is not a capsule (a hull: taken as touching)."""
+        ``points`` (for a hull a lower bound: :meth:`perception.obstacles.Obstacle.gap`); -inf
+        when the body is unknown (taken as touching)."""
         o = self._tuber_bodies.get(name)
-        if o is None or o.shape != "capsule":
+        if o is None:
             return -np.inf
-        return float(np.min(o.distance_to_axis(points)) - o.radius)
+        return float(np.min(o.gap(points)))
 
     def _restore(self, i: int, tubers: dict) -> None:
         """Put tuber ``i`` back as a plain obstacle (after a failed try)."""

@@ -26,7 +26,7 @@ from perception.scenes import generate_dataset, load_scene
 from perception.scenes.io import DEMO_SCENE
 from sp_motion.errors import InputError
 
-GEN_SEED, GEN_N = 77, 4
+GEN_SEED, GEN_N = 77, 6  # scene 5 holds two bent tubers (curvature 1.45, 1.5)
 MIN_COVERAGE = 0.90      # measured: >= 0.93 over fully visible tubers of these scenes
 MAX_VOLUME_RATIO = 4.0   # capsule / hull of the gt mesh, straight tubers (measured <= 3.7)
 MAX_PLANE_ERROR_M = 0.005
@@ -126,6 +126,82 @@ def test_every_visible_tuber_gets_a_conservative_capsule(generated):
     assert checked >= 8
     print(f"\ncapsules: {checked} tubers, coverage min {min(coverage):.3f} median {np.median(coverage):.3f}; "
           f"volume / mesh hull (straight) max {max(ratios):.2f} median {np.median(ratios):.2f}")
+
+
+def test_a_bent_tuber_gets_a_lower_tighter_hull_of_capsules(generated):
+    """shape="auto": the bent tubers (curvature >= 1.4) get the hull of three capsules —
+    smaller and lower than the one capsule, holding every visible point and (seen whole) as
+    much of the mesh; straight ones (< 1.2) keep their capsule."""
+    bent = straight = 0
+    for label, (data, depth, cam, res) in _frames(generated):
+        plane = fit_soil_plane(res, depth)
+        meshes = {int(p.stem.split("_")[1]): _obj_vertices(p) for p in data.meshes}
+        for i, det in enumerate(res.detections):
+            k, frac = _gt_id(det, data.instances)
+            t = next((t for t in data.tubers if t["id"] == k), None)
+            if t is None or frac < 0.9:
+                continue
+            one = tuber_obstacle(det, cam, depth, i, plane=plane)
+            auto = tuber_obstacle(det, cam, depth, i, plane=plane, shape="auto")
+            if t["curvature"] < 1.2:
+                straight += 1
+                assert auto.shape == "capsule", f"{label} tuber {k}: a straight tuber got a hull"
+                continue
+            if t["curvature"] < 1.4 or auto.shape != "hull":
+                continue
+            bent += 1
+            V = meshes[k]
+            above = V[V[:, 2] >= 0]
+            assert auto.volume() <= 0.7 * one.volume()
+            top = lambda o: float(np.max(o.points[:, 2])) if o.shape == "hull" else \
+                float(max(p[2] for p in o.segment()) + o.radius)  # noqa: E731
+            assert top(auto) < top(one), f"{label} tuber {k}: the hull is not lower"
+            if t["fully_visible"]:  # the mesh of a partly hidden one reaches where nothing was seen
+                assert auto.contains(above).mean() >= min(MIN_COVERAGE, one.contains(above).mean()) - 0.02
+            assert auto.contains(_points(det, cam, depth), tol=0.002).all()
+    assert straight >= 4
+    assert bent >= 1, "no bent tuber in the generated scenes got a hull"
+
+
+def test_capsules_hull_points_hold_the_capsules():
+    """Every point of each capsule (sampled on its surface) is inside the hull, and the hull
+    reaches at most 6.3 % of the radius beyond the capsules (exact capsule distances)."""
+    from perception.obstacles import capsules_hull_points
+
+    rng = np.random.default_rng(3)
+    caps = [(np.array([0.0, 0.0, 0.02]), np.array([1.0, 0.0, 0.0]), 0.06, 0.025),
+            (np.array([0.06, 0.03, 0.02]), np.array([0.6, 0.8, 0.0]), 0.05, 0.02)]
+    H = capsules_hull_points(caps)
+    hull = ConvexHull(H)
+    for c, a, length, r in caps:
+        u = rng.normal(size=(4000, 3))
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        s = rng.uniform(-0.5, 0.5, size=(4000, 1)) * length
+        P = c + s * a + r * u  # on the capsule's surface (cylinder part and beyond into the caps)
+        inside = np.all(P @ hull.equations[:, :3].T + hull.equations[:, 3] <= 1e-9, axis=1)
+        assert inside.all()
+
+    def excess(p):
+        return min(float(np.linalg.norm(p - (c + np.clip((p - c) @ a, -length / 2, length / 2) * a))) - r
+                   for c, a, length, r in caps)
+
+    # the hull's vertices stick out past the capsules by the sphere cover only (the hull's
+    # faces between the capsules fill the bend, farther from both)
+    assert max(excess(v) for v in H[hull.vertices]) <= 0.063 * 0.025
+    # Obstacle.gap of a hull: negative inside, and never more than coal's exact distance outside
+    ob = Obstacle("bent", "tuber", "hull", points=H[hull.vertices])
+    geom, M = ob.geometry()
+    P = rng.uniform(-0.06, 0.12, size=(300, 3))
+    gaps = ob.gap(P)
+    inside = ob.contains(P)
+    assert inside.any() and (~inside).any()
+    assert np.all(gaps[inside] <= 0) and np.all(gaps[~inside] > 0)
+    req, res = coal.DistanceRequest(), coal.DistanceResult()
+    for p, g in zip(P[~inside], gaps[~inside]):
+        res.clear()
+        exact = coal.distance(coal.Sphere(1e-9), coal.Transform3s(np.eye(3), p), geom,
+                              coal.Transform3s(M.rotation, M.translation), req, res)
+        assert g <= exact + 1e-6
 
 
 def _points(det, cam, depth):
@@ -232,6 +308,8 @@ def test_dict_round_trip_and_bad_input():
         Obstacle("x", "rock", "hull", points=np.random.default_rng(0).random((8, 3)))
     with pytest.raises(InputError, match="unknown keys"):
         Obstacle.from_dict({**a.to_dict(), "colour": "red"})
+    with pytest.raises(InputError, match="capsule, hull, auto"):
+        tuber_obstacle(det, cam, depth, 0, shape="banana")
     from perception.camera import Camera
 
     no_ext = Camera.from_dict({k: v for k, v in cam.to_dict().items() if k != "T_base_camera"})

@@ -215,3 +215,44 @@ def test_a_sequence_that_picks_nothing_is_still_valid(demo, tmp_path):
     sp.to_json(tmp_path / "sequence.json")
     back = read_sequence_json(tmp_path / "sequence.json")
     assert [p.status for p in back.picks] == ["skipped"] * len(result.detections)
+
+
+@pytest.mark.slow
+def test_tubers_with_hull_bodies_are_picked_carried_and_left_in_the_crate(sequence, demo):
+    """Every tuber's body a hull (what ``tuber_body="auto"`` gives a bent one; here the hull of
+    each tuber's own capsule, which holds it): the same tubers are picked, and, checked here at
+    100 Hz with fresh coal objects, the carried hull keeps clear of the crate boxes from the end
+    of the lift to the release, and lies inside the crate where the gripper opens."""
+    from perception.obstacles import capsules_hull_points
+
+    data, result = demo
+    hulls = [Obstacle(o.name, o.kind, "hull", points=capsules_hull_points([(o.centre, o.axis, o.length, o.radius)]),
+                      detection_index=o.detection_index) if o.kind == "tuber" and o.shape == "capsule" else o
+             for o in sequence.obstacles]
+    sp = plan_sequence("fr3", result, "fr3_bed", obstacles=hulls)
+    assert sp.picked and sorted(p.tuber for p in sp.picked) == sorted(p.tuber for p in sequence.picked), sp.summary()
+    assert all(o.shape == "hull" for o in sp.obstacles if o.kind == "tuber")
+    validate_trajectory(sp.trajectory, sp.robot.limits, dt=1e-3)
+    robot, cell = sp.robot, sp.cell
+    crate = [(coal.Box(*size), coal.Transform3s(M.rotation, M.translation)) for _, size, M in cell.crate_boxes()]
+    bodies = {o.detection_index: o for o in hulls if o.kind == "tuber"}
+    req, res = coal.CollisionRequest(), coal.CollisionResult()
+    inv = cell.crate_pose().inverse()
+    sx, sy, h = cell.crate.inner_size
+    checked = 0
+    for rec in sp.picked:
+        seg = {s.name: s for s in rec.segments}
+        geom, M = bodies[rec.tuber].geometry()
+        tcp_T_body = rec.plan.poses["grasp"].inverse() * M
+        for t in np.arange(seg["lift"].t_end, seg["release"].t_start, 0.01):
+            W = robot.fk(sp.trajectory.sample(t)[0]) * tcp_T_body
+            for box, B in crate:
+                res.clear()
+                Wt = coal.Transform3s(W.rotation, W.translation)
+                assert coal.collide(geom, Wt, box, B, req, res) == 0, (rec.tuber, t)
+            checked += 1
+        T = robot.fk(sp.trajectory.sample(seg["release"].t_start)[0])
+        pts = np.array([inv.act(T.act(rec.plan.poses["grasp"].inverse().act(p))) for p in bodies[rec.tuber].points])
+        assert np.all(np.abs(pts[:, 0]) < sx / 2) and np.all(np.abs(pts[:, 1]) < sy / 2)
+        assert 0.0 <= pts[:, 2].min() < h
+    assert checked > 100

@@ -151,9 +151,27 @@ def test_open_ends_see_what_lies_beyond_an_end(demo, alone):
     far_old = p0 if near_new is p1 else p1
     assert min(np.linalg.norm(q - far_old) for q in (q0, q1)) < 0.005
     assert min(np.linalg.norm(q - near_new) for q in (q0, q1)) > 0.035
+    # a bent tuber's hull body grows the same way: swept along the axis at the open end only
+    from perception.obstacles import capsules_hull_points
+
+    hull = Obstacle("tuber_0", "tuber", "hull",
+                    points=capsules_hull_points([(ob.centre, ob.axis, ob.length, ob.radius)]))
+    grown = planner._carried_obstacle(0, hull, det)
+    assert grown.shape == "hull" and grown.contains(hull.points, tol=1e-9).all()
+    h = np.array([det.axis_base[0], det.axis_base[1], 0.0])
+    h /= np.linalg.norm(h)
+    toward = np.sign((near_new - far_old) @ h)  # +1: the open end lies at the +h end
+    s_old, s_new = hull.points @ h, grown.points @ h
+    ends_old = (s_old.min(), s_old.max())
+    ends_new = (s_new.min(), s_new.max())
+    far, near = (0, 1) if toward > 0 else (1, 0)
+    assert ends_new[far] == pytest.approx(ends_old[far], abs=1e-9)
+    assert abs(ends_new[near] - ends_old[near]) == pytest.approx(0.04, abs=0.005)
+    assert grown.points[:, 2].max() == pytest.approx(hull.points[:, 2].max(), abs=1e-9)  # not higher
     # without an open end (and wide enough to be a whole tuber) nothing changes
     planner._open_ends = lambda d: []
     assert planner._carried_obstacle(0, ob, det) is ob
+    assert planner._carried_obstacle(0, hull, det) is hull
 
 
 def test_a_sliver_is_carried_as_a_whole_tuber_and_skipped_when_that_cannot_fit(alone):

@@ -108,8 +108,14 @@ class TrialConfig(ConfigModel):
     # look again (sp_motion.push): on trial seeds 0-39 (191 visible tubers, with carry_over) 79.1 %
     # picked against 77.5 % without; no push collided.
     sequence: SequenceConfig = Field(default_factory=lambda: SequenceConfig(push=PushConfig()))
-    # perception.detect's grasp pixel method
-    detect_method: Literal["centroid", "nearest-contour", "auto", "thickest", "centroid-thickest"] = "centroid"
+    # perception.detect's grasp pixel method. "centroid-thickest" takes a bent tuber, whose
+    # centroid lies off its outline, at its thickest section (the centroid rule rejects it), and
+    # the sequence's default tuber_body="auto" gives it a body that keeps its height (the hull of
+    # three capsules): on trial seeds 40-119 (350 visible tubers) 73.1 % picked against 69.1 %
+    # with the centroid and 70.6 % with centroid-thickest and one straight capsule (not
+    # detected 18 -> 5; collisions 8 -> 9); seeds 0-39 80.1 % for all three.
+    detect_method: Literal["centroid", "nearest-contour", "auto", "thickest", "centroid-thickest"] = \
+        "centroid-thickest"
     # perception.detect's config. Trials split touching tubers harder than the library default
     # (depth step 4 mm instead of 8, 2D neck ratio 0.75 instead of 0.6): on trial seeds 0-39
     # (191 visible tubers) 44.5 % were picked against 38.2 %, not detected 22 against 35; a 3 mm
