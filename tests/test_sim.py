@@ -170,9 +170,12 @@ def test_a_push_along_its_axis_slides_a_tuber_past_its_neighbour_in_physics():
 def test_a_tuber_a_later_look_loses_is_planned_from_the_earlier_one():
     """Trial seed 12: after the first pick the next look merges two touching tubers into one
     rejected outline; their depth is unchanged, so their earlier detections are planned again
-    (perception.track.carry_over) and both end in the crate — without it, neither is picked."""
-    without = {t.id: t for t in run_trial(12, TrialConfig(carry_over=False)).tubers}
+    (perception.track.carry_over) and both end in the crate — without it, neither is picked.
+    (With the seed's centroid rule, which rejects that outline; with ``centroid-thickest``, the
+    trials' default, the later look accepts it, one of the two is placed and the other not,
+    with or without carry_over.)"""
+    without = {t.id: t for t in run_trial(12, TrialConfig(carry_over=False, detect_method="centroid")).tubers}
     lost = [i for i, t in without.items() if any("seen in an earlier image" in e for e in t.events)]
     assert lost
-    kept = {t.id: t for t in run_trial(12, TrialConfig()).tubers}
+    kept = {t.id: t for t in run_trial(12, TrialConfig(detect_method="centroid")).tubers}
     assert all(kept[i].status == "placed" for i in lost), [(i, kept[i].status, kept[i].reason) for i in lost]
