@@ -81,7 +81,7 @@ EDGE_PAD_M = 0.003
 #: follow the depth noise, σ ≈ 1.5 mm at 0.7 m, up by 2–3 σ).
 TOP_PERCENTILE = 97
 
-#: ``shape="auto"`` takes the hull of two capsules for a tuber when that hull's volume is at most
+#: ``shape="auto"`` takes the hull of three capsules for a tuber when that hull's volume is at most
 #: this fraction of the one capsule's (a bent tuber: see :func:`fit_bent_body`).
 BENT_VOLUME_RATIO = 0.7
 
@@ -567,7 +567,7 @@ def tuber_obstacle(det, camera: Camera, depth: np.ndarray, index: int | None = N
                    *, shape: BodyShape = "capsule", plane: SoilPlane | None = None,
                    name: str | None = None) -> Obstacle:
     """The obstacle of one detected tuber (base frame): a capsule (default), a hull of its
-    points, or ("auto") the capsule unless the hull of two capsules (:func:`fit_bent_body`)
+    points, or ("auto") the capsule unless the hull of three capsules (:func:`fit_bent_body`)
     takes at most ``BENT_VOLUME_RATIO`` of its volume (a bent tuber), which is then a hull.
 
     ``depth``: the frame's depth (raw integer units or float metres). ``index`` is its index in

@@ -380,10 +380,11 @@ class SequencePlanner:
         """Height (world z) a body with these world points would come to rest on: the top of the
         highest tuber in the crate under it, else the crate floor."""
         top = float(self.cell.crate_pose().translation[2])
+        mine = _footprint(pts)
         for other, r in self._placed:
-            # horizontal clearance of the two bodies (their points, densified along segments)
-            d = np.min(np.linalg.norm(_densify(pts)[:, None, :2] - _densify(other)[None, :, :2], axis=2))
-            if d < radius + r + self.config.carry_margin:
+            # horizontal clearance of the two bodies: their footprints (a capsule's segment, a
+            # hull's outline seen from above) apart by more than both radii and the margin
+            if _footprint_gap(mine, _footprint(other)) < radius + r + self.config.carry_margin:
                 top = max(top, float(np.max(other[:, 2])) + r)
         return top
 
@@ -1270,6 +1271,61 @@ def _densify(pts: np.ndarray, n: int = 12) -> np.ndarray:
         return pts
     s = np.linspace(0.0, 1.0, n)[:, None]
     return pts[0] + s * (pts[1] - pts[0])
+
+
+def _footprint(pts: np.ndarray) -> np.ndarray:
+    """A body's points (N, 3, world) seen from above: the vertices (k, 2) of their convex
+    outline in order — one or two points for a capsule's axis end points (or collinear ones)."""
+    xy = np.asarray(pts, dtype=float)[:, :2]
+    if len(xy) > 2:
+        from scipy.spatial import ConvexHull, QhullError
+
+        try:
+            return xy[ConvexHull(xy).vertices]
+        except QhullError:  # all on one line: its two extreme points
+            d = xy - xy.mean(axis=0)
+            u = np.linalg.svd(d, full_matrices=False)[2][0]
+            s = d @ u
+            return xy[[int(np.argmin(s)), int(np.argmax(s))]]
+    return xy
+
+
+def _edges(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(starts, ends) of a convex outline's edges: a point's is itself, a segment's one edge."""
+    if len(P) <= 2:
+        return P[:1], P[-1:]
+    return P, np.roll(P, -1, axis=0)
+
+
+def _vertex_edge_gap(P: np.ndarray, E0: np.ndarray, E1: np.ndarray) -> float:
+    """Smallest distance from the points P (n, 2) to the segments E0-E1 (m, 2)."""
+    d = E1 - E0
+    n = np.maximum(np.einsum("ij,ij->i", d, d), 1e-18)
+    rel = P[:, None, :] - E0[None]
+    u = np.clip(np.einsum("nmk,mk->nm", rel, d) / n, 0.0, 1.0)
+    return float(np.min(np.linalg.norm(rel - u[..., None] * d[None], axis=2)))
+
+
+def _footprint_gap(A: np.ndarray, B: np.ndarray) -> float:
+    """Distance (m) between two convex outlines (:func:`_footprint`: polygons, segments or
+    points); 0 where they overlap. By hand: scipy and coal have no 2D polygon distance (coal's
+    convex bodies must not be flat). Overlap by separating axes — every edge's normal, and a
+    segment's own direction (a degenerate polygon's end edges) —; apart, the nearest pair is a
+    vertex of one and an edge of the other."""
+    axes = []
+    for P in (A, B):
+        E0, E1 = _edges(P)
+        d = E1 - E0
+        d = d[np.einsum("ij,ij->i", d, d) > 1e-18]
+        axes.append(np.column_stack([-d[:, 1], d[:, 0]]))
+        if len(P) == 2:
+            axes.append(d)
+    N = np.concatenate(axes)
+    if len(N):
+        pa, pb = A @ N.T, B @ N.T
+        if np.all((pa.max(axis=0) >= pb.min(axis=0)) & (pb.max(axis=0) >= pa.min(axis=0))):
+            return 0.0
+    return min(_vertex_edge_gap(A, *_edges(B)), _vertex_edge_gap(B, *_edges(A)))
 
 
 def _tuber_name(i: int) -> str:

@@ -155,12 +155,17 @@ def test_a_bent_tuber_gets_a_lower_tighter_hull_of_capsules(generated):
             assert auto.volume() <= 0.7 * one.volume()
             top = lambda o: float(np.max(o.points[:, 2])) if o.shape == "hull" else \
                 float(max(p[2] for p in o.segment()) + o.radius)  # noqa: E731
-            assert top(auto) < top(one), f"{label} tuber {k}: the hull is not lower"
+            # against the real mesh: the hull's top near the tuber's (measured 9-10 mm above it;
+            # the one capsule's 42-51 mm), holding about as much of the mesh as the capsule
+            mesh_top = float(above[:, 2].max())
+            assert top(auto) - mesh_top < 0.025, f"{label} tuber {k}: hull top {top(auto) - mesh_top:+.3f} m"
+            assert top(one) - top(auto) > 0.02, f"{label} tuber {k}: the hull is not lower"
+            assert auto.contains(above).mean() >= one.contains(above).mean() - 0.03
             if t["fully_visible"]:  # the mesh of a partly hidden one reaches where nothing was seen
-                assert auto.contains(above).mean() >= min(MIN_COVERAGE, one.contains(above).mean()) - 0.02
+                assert auto.contains(above).mean() >= MIN_COVERAGE
             assert auto.contains(_points(det, cam, depth), tol=0.002).all()
     assert straight >= 4
-    assert bent >= 1, "no bent tuber in the generated scenes got a hull"
+    assert bent >= 2, "the two bent tubers of the generated scenes did not both get a hull"
 
 
 def test_capsules_hull_points_hold_the_capsules():

@@ -157,10 +157,12 @@ def test_demo_sequence_never_touches_anything(sequence, demo):
         release = next(sg for sg in rec.segments if sg.name == "release")
         T = robot.fk(traj.sample(release.t_start)[0])
         body = tubers[rec.tuber]
-        ends = [inv.act(T.act(rec.plan.poses["grasp"].inverse().act(e))) for e in body.segment()]
+        # a capsule: its axis end points and radius; a hull (a bent tuber): its points
+        pts, r = (body.segment(), body.radius) if body.shape == "capsule" else (body.points, 0.0)
+        ends = [inv.act(T.act(rec.plan.poses["grasp"].inverse().act(e))) for e in pts]
         for e in ends:
-            assert abs(e[0]) + body.radius < sx / 2 and abs(e[1]) + body.radius < sy / 2, e
-        bottom = min(e[2] for e in ends) - body.radius
+            assert abs(e[0]) + r < sx / 2 and abs(e[1]) + r < sy / 2, e
+        bottom = min(e[2] for e in ends) - r
         assert 0.0 <= bottom < h, bottom
     assert len(set(gt_of.values())) == len(result.detections)  # each detection its own tuber
     # the mesh check is live: each picked tuber's own body overlaps its own ground-truth mesh

@@ -304,3 +304,52 @@ def test_a_tuber_held_far_off_its_middle_is_released_above_the_walls(alone, far,
     assert rec.status == "picked", rec.reason
     assert abs(rec.plan.candidate.slide) == pytest.approx(0.06)
     _assert_released_above_walls(sp, planner, ob, above)
+
+
+def test_a_hull_body_rests_on_the_hull_under_it_in_the_crate():
+    """Stacking in the crate with hull bodies (bent tubers): a body dropped half over another
+    rests on its top — checked with coal: dropped there, the two do not interpenetrate, and
+    at the crate floor they would —; one beside it (its outline 2 cm off) rests on the floor."""
+    from perception.obstacles import capsules_hull_points
+    from sp_motion.collision import convex_hull
+
+    planner = SequencePlanner("fr3", "fr3_bed")
+    floor = float(planner.cell.crate_pose().translation[2])
+    c0 = planner.cell.crate_pose().translation + np.array([0.0, 0.0, 0.025])
+    bend = [(c0 + np.array([-0.06, 0.02, 0.0]), np.array([0.8, -0.6, 0.0]), 0.04, 0.022),
+            (c0, np.array([1.0, 0.0, 0.0]), 0.04, 0.022),
+            (c0 + np.array([0.06, 0.02, 0.0]), np.array([0.8, 0.6, 0.0]), 0.04, 0.022)]
+    first = capsules_hull_points(bend)
+    first -= np.array([0.0, 0.0, first[:, 2].min() - floor])  # lying on the floor
+    planner._placed = [(first, 0.0)]
+    req, res = coal.DistanceRequest(), coal.DistanceResult()
+    g = convex_hull(first)
+
+    def gap(pts):
+        res.clear()
+        return coal.distance(g, coal.Transform3s(), convex_hull(pts), coal.Transform3s(), req, res)
+
+    # shifted 6 cm along it: the vertices of the two hulls lie 1-2 cm apart, the bodies overlap
+    over = first + np.array([0.06, 0.0, 0.0])
+    top = planner._support(over, 0.0)
+    assert top == pytest.approx(first[:, 2].max())
+    assert gap(over) < -0.01  # at the floor they would interpenetrate
+    assert gap(over + np.array([0.0, 0.0, top - floor])) > -1e-4
+    # beside it, 2 cm clear seen from above (more than the carry margin): the floor
+    width = first[:, 1].max() - first[:, 1].min()
+    beside = first + np.array([0.0, width + 0.02, 0.0])
+    assert planner._support(beside, 0.0) == pytest.approx(floor)
+    assert gap(beside) > 0.015
+    # two hulls of few vertices crossing at right angles: no vertex of one near one of the
+    # other (3 cm and more apart), yet one lies across the other
+    box = np.array([[x, y, z] for x in (-0.1, 0.1) for y in (-0.025, 0.025) for z in (0.0, 0.04)]) + c0
+    box[:, 2] -= box[:, 2].min() - floor
+    planner._placed = [(box, 0.0)]
+    across = box[:, [1, 0, 2]] - np.array([c0[1], c0[0], 0.0]) + np.array([c0[0], c0[1], 0.0])
+    verts = np.min(np.linalg.norm(across[:, None, :2] - box[None, :, :2], axis=2))
+    assert verts > 0.03
+    assert planner._support(across, 0.0) == pytest.approx(box[:, 2].max())
+    planner._placed = [(first, 0.0)]
+    # a capsule's segment crossing the hull's outline between two of its vertices
+    seg = np.array([[c0[0] - 0.02, c0[1] - 0.2, c0[2]], [c0[0] - 0.02, c0[1] + 0.2, c0[2]]])
+    assert planner._support(seg, 0.01) == pytest.approx(first[:, 2].max())
