@@ -606,8 +606,10 @@ class SequencePlanner:
             return obstacle
         capsule = obstacle.shape == "capsule"
         axis = obstacle.axis if capsule else getattr(det, "axis_base", None)
-        if axis is None:
-            return obstacle
+        if axis is None:  # a hull without the detection's axis: its points' main horizontal direction
+            Q = np.asarray(obstacle.points, dtype=float)[:, :2]
+            Q = Q - Q.mean(axis=0)
+            axis = np.append(np.linalg.eigh(Q.T @ Q)[1][:, 1], 0.0)
         # what is hidden lies on, in or under the soil like the rest: lengthen horizontally
         h = np.array([axis[0], axis[1], 0.0])
         if np.linalg.norm(h) < 1e-6:  # standing on end: nothing to lengthen along the soil

@@ -168,6 +168,10 @@ def test_open_ends_see_what_lies_beyond_an_end(demo, alone):
     assert ends_new[far] == pytest.approx(ends_old[far], abs=1e-9)
     assert abs(ends_new[near] - ends_old[near]) == pytest.approx(0.04, abs=0.005)
     assert grown.points[:, 2].max() == pytest.approx(hull.points[:, 2].max(), abs=1e-9)  # not higher
+    # without the detection's axis, the hull's own main direction (here the same one)
+    no_axis = dataclasses.replace(det, axis_base=None)
+    swept = planner._carried_obstacle(0, hull, no_axis).points @ h
+    assert swept.max() - swept.min() == pytest.approx(ends_new[1] - ends_new[0], abs=0.003)
     # without an open end (and wide enough to be a whole tuber) nothing changes
     planner._open_ends = lambda d: []
     assert planner._carried_obstacle(0, ob, det) is ob
