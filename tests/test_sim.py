@@ -76,6 +76,12 @@ def test_trial_picks_and_places_both_tubers():
         assert t.lift_height_m >= 0.10
     assert r.artifacts.execution.tracking_error_max < 0.02  # rad: the arm followed the plan
     assert r.cycle_time_s > 0 and r.planning_ms > 0
+    # the log's last orientations are where MuJoCo left the bodies (unit quaternions, base frame)
+    ex = r.artifacts.execution
+    assert ex.orientations.shape == ex.positions.shape[:2] + (4,)
+    np.testing.assert_allclose(np.linalg.norm(ex.orientations, axis=2), 1.0, atol=1e-9)
+    ids = [b.body_id for b in cm.bodies]
+    np.testing.assert_allclose(np.abs(np.sum(ex.orientations[-1] * cm.data.xquat[ids], axis=1)), 1.0, atol=1e-3)
 
 
 def test_no_gripper_force_picks_nothing():

@@ -42,7 +42,8 @@ class ContactEvent:
 class Execution:
     """What happened. Logs every ``log_dt`` s: ``t`` (s), ``positions`` (n, bodies, 3) of the
     loose bodies (base frame, m), ``width`` (n,) the finger opening (m), ``held`` (n,) the index
-    of the loose body touching both fingers (-1: none)."""
+    of the loose body touching both fingers (-1: none), ``orientations`` (n, bodies, 4) their
+    unit quaternions (w, x, y, z; base frame; None where an engine does not log them)."""
 
     t: np.ndarray
     positions: np.ndarray
@@ -52,6 +53,7 @@ class Execution:
     tracking_error_max: float = 0.0  # rad, over the whole run
     sim_time: float = 0.0
     wall_time: float = 0.0
+    orientations: np.ndarray | None = None
 
     def index(self, t: float) -> int:
         """Log index at or just before time ``t``."""
@@ -140,6 +142,7 @@ class Engine:
         n_log = n // self.log_every + 1
         log_t = np.zeros(n_log)
         log_p = np.zeros((n_log, nb, 3))
+        log_o = np.zeros((n_log, nb, 4))
         log_w = np.zeros(n_log)
         log_h = np.full(n_log, -1, int)
         out_events: list[ContactEvent] = []
@@ -177,11 +180,12 @@ class Engine:
             if k % self.log_every == 0:
                 log_t[k_log] = tk
                 log_p[k_log] = d.xpos[body_ids]
+                log_o[k_log] = d.xquat[body_ids]
                 log_w[k_log] = self.width()
                 log_h[k_log] = self._held()
                 k_log += 1
         return Execution(log_t[:k_log], log_p[:k_log], log_w[:k_log], log_h[:k_log], out_events, err_max,
-                         n * dt_sim, time.perf_counter() - w0)
+                         n * dt_sim, time.perf_counter() - w0, log_o[:k_log])
 
     def _held(self) -> int:
         """The loose body touching both fingers (-1: none)."""

@@ -440,7 +440,9 @@ def _concat(pieces):
     return Execution(np.concatenate([p.t for p in pieces]), np.concatenate([p.positions for p in pieces]),
                      np.concatenate([p.width for p in pieces]), np.concatenate([p.held for p in pieces]),
                      [e for p in pieces for e in p.events], max(p.tracking_error_max for p in pieces),
-                     sum(p.sim_time for p in pieces), sum(p.wall_time for p in pieces))
+                     sum(p.sim_time for p in pieces), sum(p.wall_time for p in pieces),
+                     None if any(p.orientations is None for p in pieces)
+                     else np.concatenate([p.orientations for p in pieces]))
 
 
 @dataclass
