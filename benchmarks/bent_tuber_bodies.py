@@ -43,10 +43,8 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     lo, hi = (int(x) for x in a.seeds.split(":"))
 
-    from scipy.spatial import ConvexHull
-
     from perception.camera import Camera
-    from perception.obstacles import fit_bent_body, fit_capsule, fit_soil_plane, tuber_points
+    from perception.obstacles import Obstacle, fit_bent_body, fit_capsule, fit_soil_plane, tuber_points
     from sp_motion.cell import load_cell
     from sp_motion.pipeline import perceive
     from sp_motion.robot import load_robot
@@ -86,11 +84,9 @@ def main(argv=None) -> int:
             for part in parts:
                 held |= _inside(gt, *part)
             two = ([q[3] for q in parts], sum(_volume(q[2], q[3]) for q in parts), float(held.mean()))
-            H = fit_bent_body(P, d.axis_base, d.width_m, plane)  # what shape="auto" builds
-            hull = ConvexHull(H)
-            inside = np.all(gt @ hull.equations[:, :3].T + hull.equations[:, 3] <= 0, axis=1)
+            hull = Obstacle("bent", "tuber", "hull", points=fit_bent_body(P, d.axis_base, d.width_m, plane))
             top_one = float(c[2] + abs(ax[2]) * length / 2 + r)
-            three = (hull.volume, float(inside.mean()), float(H[:, 2].max()))
+            three = (hull.volume(), float(hull.contains(gt).mean()), float(hull.points[:, 2].max()))
             rows.append((one, two, three))
             print(f"| {seed} | {i} | {to_gt.get(i)} | {one[0] * 1e3:.0f}, {one[1] * 1e6:.0f}, {one[2]:.2f}, "
                   f"{top_one * 1e3:.0f} | {'/'.join(f'{x * 1e3:.0f}' for x in two[0])}, {two[1] * 1e6:.0f}, "

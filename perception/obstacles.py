@@ -538,10 +538,6 @@ def fit_bent_body(points: np.ndarray, axis: np.ndarray | None, width: float | No
     return capsules_hull_points([fit_capsule(P[h], width=width, plane=plane, inflate=inflate) for h in shares])
 
 
-def _capsule_volume(length: float, r: float) -> float:
-    return float(np.pi * r * r * length + 4.0 / 3.0 * np.pi * r ** 3)
-
-
 def fit_hull_points(points: np.ndarray, plane: SoilPlane | None, inflate: float = 0.0) -> np.ndarray:
     """Points of a hull body: the given points and their projection onto the soil plane
     (z = 0 when ``plane`` is None), pushed ``inflate`` outward from their centroid."""
@@ -587,16 +583,17 @@ def tuber_obstacle(det, camera: Camera, depth: np.ndarray, index: int | None = N
     if shape == "hull":
         return Obstacle(name, "tuber", "hull", points=fit_hull_points(P, plane, inflate), detection_index=index)
     centre, a, length, r = fit_capsule(P, det.axis_base, det.width_m, plane, inflate=inflate)
+    capsule = Obstacle(name, "tuber", "capsule", centre=centre, axis=a, length=length, radius=r,
+                       detection_index=index)
     if shape == "auto":
         H = fit_bent_body(P, det.axis_base, det.width_m, plane, inflate)
         if H is not None:
             from scipy.spatial import ConvexHull
 
             hull = ConvexHull(H)
-            if hull.volume <= BENT_VOLUME_RATIO * _capsule_volume(length, r):
+            if hull.volume <= BENT_VOLUME_RATIO * capsule.volume():
                 return Obstacle(name, "tuber", "hull", points=H[hull.vertices], detection_index=index)
-    return Obstacle(name, "tuber", "capsule", centre=centre, axis=a, length=length, radius=r,
-                    detection_index=index)
+    return capsule
 
 
 def tuber_obstacles(result, depth: np.ndarray, inflate: float = 0.0, *, shape: BodyShape = "capsule",
